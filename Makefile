@@ -1,0 +1,71 @@
+# dh-tracker: ROS 2 Jazzy workspace built from the ros-jazzy-* wheels on PyPI.
+#
+#   make venv    .venv with ROS 2 + Python deps (requirements-ros.txt)
+#   make build   colcon build of every package under src/ (skipped if unchanged)
+#   make test    build, then pytest and ruff
+#   make run     build, then one closed-loop episode
+#   make clean   remove build/ install/ log/ (keeps .venv)
+
+SHELL := bash
+.SHELLFLAGS := -eu -o pipefail -c
+.DEFAULT_GOAL := build
+.DELETE_ON_ERROR:
+
+PYTHON ?= python3
+VENV := .venv
+REQUIREMENTS := requirements-ros.txt
+VENV_STAMP := $(VENV)/.stamp
+BUILD_STAMP := install/.dh_build_stamp
+SRC_LIST := build/.dh_src_files
+COLCON_ARGS ?=
+# colcon's output (generated message code in install/) is not ours to lint.
+RUFF_EXCLUDE := --extend-exclude build,install,log
+
+# Every file colcon builds from (not caches a test run or an editor leaves).
+SRC_FILES := $(shell find src -type f \
+	-not -path '*/__pycache__/*' -not -path '*/.pytest_cache/*' \
+	-not -path '*.egg-info/*' -not -name '*.pyc' -not -name '*~' \
+	-not -name '.*.swp' 2>/dev/null | LC_ALL=C sort)
+
+.PHONY: venv build test run clean distclean FORCE
+
+venv: $(VENV_STAMP)
+
+$(VENV_STAMP): $(REQUIREMENTS)
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/python -m pip install --disable-pip-version-check -q -r $(REQUIREMENTS)
+	@# colcon warns about an AMENT_PREFIX_PATH entry without local_setup.*;
+	@# these markers make it take the venv as an (empty) underlay instead.
+	@for s in sh bash zsh; do \
+	  echo '# marker: this venv is an ament prefix (ROS 2 wheels); see env.sh' \
+	    > $(VENV)/local_setup.$$s; done
+	@touch $@
+
+# The list of source files, rewritten only when a file is added or removed,
+# so that a deletion also triggers a rebuild.
+$(SRC_LIST): FORCE
+	@mkdir -p $(@D)
+	@printf '%s\n' $(SRC_FILES) > $@.tmp
+	@if cmp -s $@.tmp $@; then rm -f $@.tmp; else mv -f $@.tmp $@; fi
+
+build: $(BUILD_STAMP)
+
+$(BUILD_STAMP): $(VENV_STAMP) $(SRC_FILES) $(SRC_LIST) env.sh
+	. ./env.sh && colcon build --base-paths src \
+	  $(COLCON_ARGS) \
+	  --cmake-args -DBUILD_TESTING=OFF -DPython3_EXECUTABLE="$$VIRTUAL_ENV/bin/python"
+	@touch $@
+
+test: build
+	. ./env.sh && python -m pytest -q test src && ruff check $(RUFF_EXCLUDE) .
+
+run: build
+	. ./env.sh && python -m dh_tracker_control.run_episode
+
+clean:
+	rm -rf build install log
+
+distclean: clean
+	rm -rf $(VENV)
+
+FORCE:

@@ -1,0 +1,1 @@
+"""dh_tracker_control: DH-PSF estimator-controller, evaluation and tuning (core + ROS 2 nodes)."""

@@ -1,0 +1,147 @@
+"""The reference closed-loop episode runner: instrument, tracker and stage in one process.
+
+One scan k of the loop, for every episode of the batch at once:
+
+1. the instrument measures counts around the stage's actual position x_s[k] with the
+   particle at x_p[k] (photon stream of step k);
+2. the tracker turns the counts into e_x, e_y, theta_hat and commands x_s[k] + K e (eq. 8);
+3. the stage moves towards the command, giving x_s[k+1];
+4. the tracking error x_s[k] - x_p[k] is accounted; an episode is lost at the first scan
+   whose 3D error exceeds gamma.
+
+The node graph runs exactly these core calls in three processes; the tests check that both
+give the same episode for the same seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from dh_tracker_sim.core.config import MotionConfig, PsfConfig, ScanConfig, StageConfig
+from dh_tracker_sim.core.instrument import measure_scan
+from dh_tracker_sim.core.physics import brownian_trajectory_nm, scan_angles_rad, stage_step_nm
+from dh_tracker_sim.core.validation import check_range
+
+from .metrics import EpisodeMetrics, MetricsAccumulator
+from .tracker import ControllerConfig, estimate, next_command_nm
+
+__all__ = ["EpisodeConfig", "EpisodeTrace", "EpisodeBatch", "run_episodes", "n_scans"]
+
+
+@dataclass(frozen=True)
+class EpisodeConfig:
+    """Everything that defines a closed-loop episode except its seed.
+
+    Attributes:
+        gamma_nm: loss threshold on |x_s - x_p|, nm.
+        duration_s: episode length, s.
+    """
+
+    psf: PsfConfig = field(default_factory=PsfConfig)
+    scan: ScanConfig = field(default_factory=ScanConfig)
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    stage: StageConfig = field(default_factory=StageConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    gamma_nm: float = 500.0
+    duration_s: float = 30.0
+
+    def __post_init__(self) -> None:
+        check_range("gamma_nm", self.gamma_nm, 0.0, 1e6, low_open=True)
+        check_range("duration_s", self.duration_s, 0.0, 1e5, low_open=True)
+
+
+def n_scans(config: EpisodeConfig) -> int:
+    """Number of scans in an episode: round(duration * rate)."""
+    return max(1, int(round(config.duration_s * config.scan.rate_hz)))
+
+
+@dataclass(frozen=True)
+class EpisodeTrace:
+    """Per-scan record of a batch, arrays of shape ``(B, K, ...)``, nm / counts / rad."""
+
+    particle_nm: NDArray[np.float64]   #: x_p[k], (B, K, 3)
+    stage_nm: NDArray[np.float64]      #: x_s[k], the scan centre of scan k, (B, K, 3)
+    command_nm: NDArray[np.float64]    #: command answering scan k, (B, K, 3)
+    counts: NDArray[np.int64]          #: counts of scan k, (B, K, n)
+    theta_hat: NDArray[np.float64]     #: (B, K)
+
+
+@dataclass(frozen=True)
+class EpisodeBatch:
+    """Result of :func:`run_episodes`."""
+
+    seeds: NDArray[np.uint64]
+    metrics: EpisodeMetrics
+    trace: EpisodeTrace | None
+
+
+def run_episodes(
+    config: EpisodeConfig,
+    seeds: ArrayLike,
+    *,
+    trajectories_nm: ArrayLike | None = None,
+    record: bool = False,
+    stop_on_loss: bool = True,
+) -> EpisodeBatch:
+    """Run closed-loop episodes, one per seed.
+
+    Args:
+        config: the episode configuration, shared by the batch.
+        seeds: episode seeds, shape ``(B,)``; seed the photon stream and (unless
+            ``trajectories_nm`` is given) the particle's Brownian motion.
+        trajectories_nm: recorded particle positions, shape ``(B, K', 3)`` with K' >= the
+            episode's scans; replaces the seed's own trajectory (replay of recorded episodes).
+        record: keep the per-scan :class:`EpisodeTrace` (memory O(B K n)).
+        stop_on_loss: stop once every episode of the batch is lost.
+
+    Returns:
+        :class:`EpisodeBatch` with the metrics of each episode.
+    """
+    seeds = np.atleast_1d(np.asarray(seeds)).astype(np.uint64)
+    batch = seeds.size
+    steps = n_scans(config)
+    period = config.scan.period_s
+    if trajectories_nm is None:
+        particle = brownian_trajectory_nm(seeds, steps, config.motion.diffusion_um2_per_s, period)
+    else:
+        particle = np.asarray(trajectories_nm, dtype=float)
+        if particle.ndim != 3 or particle.shape[0] != batch or particle.shape[1] < steps \
+                or particle.shape[2] != 3:
+            raise ValueError(f"trajectories_nm has shape {particle.shape}; expected "
+                             f"({batch}, >= {steps}, 3)")
+    angles = scan_angles_rad(config.scan.n_points)
+    lag_xy, lag_z = config.stage.lag_factors(period)
+    ctrl = config.controller
+    stage = particle[:, 0].copy() * 0.0   # the stage starts at the origin, on the particle
+    acc = MetricsAccumulator(batch, config.gamma_nm)
+    if record:
+        rec = {
+            "particle_nm": particle[:, :steps].copy(),
+            "stage_nm": np.full((batch, steps, 3), np.nan),
+            "command_nm": np.full((batch, steps, 3), np.nan),
+            "counts": np.zeros((batch, steps, config.scan.n_points), dtype=np.int64),
+            "theta_hat": np.full((batch, steps), np.nan),
+        }
+    for k in range(steps):
+        x_p = particle[:, k]
+        counts = measure_scan(seeds, k, stage, x_p, config.psf, config.scan)
+        est = estimate(counts, angles, ctrl.min_peak_separation_rad)
+        command = next_command_nm(stage, est, ctrl)
+        alive = acc.add(stage - x_p, est.total)
+        if record:
+            rec["stage_nm"][:, k] = stage
+            rec["command_nm"][:, k] = command
+            rec["counts"][:, k] = counts
+            rec["theta_hat"][:, k] = est.theta_hat
+        if stop_on_loss and not alive.any():
+            break
+        stage = stage_step_nm(stage, command, lag_xy, lag_z,
+                              config.stage.travel_xy_nm, config.stage.travel_z_nm)
+    metrics = acc.result(period, config.scan.n_points, config.psf.background_counts)
+    trace = EpisodeTrace(**rec) if record else None
+    return EpisodeBatch(seeds=seeds, metrics=metrics, trace=trace)
+
+

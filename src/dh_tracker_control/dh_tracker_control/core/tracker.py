@@ -1,0 +1,134 @@
+"""The estimator-controller of the paper, Sec. II: error signals and eq. (8).
+
+Sign conventions (docs/paper_study.md):
+
+* ``e_x`` = counts on the right half (cos phi > 0) minus the left half (cos phi < 0);
+  ``e_y`` = top half (sin phi > 0) minus bottom half. Points exactly on the dividing line
+  count for neither half.
+* ``theta_hat`` is the direction of the line through the peak-count point and the highest
+  point at least ``min_peak_separation_rad`` away from it, wrapped to [-pi/2, pi/2).
+* The PSF rotates as theta = -k_theta (z_p - z_focus) (eq. 4), so the axial error
+  z_p - z_focus is estimated as -theta_hat / k_theta.
+* Eq. (8) is applied to the scan centre that produced the counts:
+  x_s[k+1] = x_s[k] + diag(s_xy k1, s_xy k2, s_z k3) [e_x, e_y, theta_hat].
+  The paper prints s_xy = s_z = +1. With eq. (4) as printed, s_z = +1 drives the focus away
+  from the particle; s_z = -1 is the default. s_xy depends on whether the scan circle lies
+  inside or outside the lobes; see the study for the evidence behind the default.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from dh_tracker_sim.core.validation import ConfigError, check_range
+
+__all__ = ["ControllerConfig", "Estimate", "estimate", "next_command_nm"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Estimator and proportional controller settings.
+
+    Attributes:
+        k1_nm_per_count: gain on e_x, nm per count.
+        k2_nm_per_count: gain on e_y, nm per count.
+        k3_nm_per_rad: gain on theta_hat, nm per rad (the paper's k_z / k_3).
+        xy_error_sign: s_xy, +1 or -1, multiplies k1 and k2.
+        z_error_sign: s_z, +1 or -1, multiplies k3.
+        min_peak_separation_rad: minimum angular distance between the two peaks, rad.
+        rotation_rad_per_nm: k_theta the estimator assumes, rad/nm (only used to report
+            z_error = -theta_hat / k_theta; the controller acts on theta_hat itself).
+    """
+
+    k1_nm_per_count: float = 2.0
+    k2_nm_per_count: float = 2.0
+    k3_nm_per_rad: float = 62.19
+    xy_error_sign: int = 1
+    z_error_sign: int = -1
+    min_peak_separation_rad: float = math.pi / 4
+    rotation_rad_per_nm: float = 0.001
+
+    def __post_init__(self) -> None:
+        check_range("k1_nm_per_count", self.k1_nm_per_count, 0.0, 1e4)
+        check_range("k2_nm_per_count", self.k2_nm_per_count, 0.0, 1e4)
+        check_range("k3_nm_per_rad", self.k3_nm_per_rad, 0.0, 1e6)
+        for name in ("xy_error_sign", "z_error_sign"):
+            if getattr(self, name) not in (1, -1):
+                raise ConfigError(f"{name} = {getattr(self, name)!r} is out of range; "
+                                  "expected +1 or -1")
+        check_range("min_peak_separation_rad", self.min_peak_separation_rad, 0.0, math.pi)
+        check_range("rotation_rad_per_nm", self.rotation_rad_per_nm, 0.0, 10.0, low_open=True)
+
+    @property
+    def gains(self) -> Array:
+        """Signed diagonal of eq. (8): nm per count, nm per count, nm per rad."""
+        return np.array([self.xy_error_sign * self.k1_nm_per_count,
+                         self.xy_error_sign * self.k2_nm_per_count,
+                         self.z_error_sign * self.k3_nm_per_rad])
+
+
+class Estimate(NamedTuple):
+    """Error signals of one scan (each of shape ``batch``)."""
+
+    e_x: Array          #: right minus left half, counts
+    e_y: Array          #: top minus bottom half, counts
+    theta_hat: Array    #: lobe angle estimate, rad, in [-pi/2, pi/2)
+    total: NDArray[np.int64]  #: total counts in the scan
+
+
+def _half_signs(angles: Array) -> tuple[Array, Array]:
+    cos, sin = np.cos(angles), np.sin(angles)
+    tol = 1e-9
+    return (np.where(np.abs(cos) < tol, 0.0, np.sign(cos)),
+            np.where(np.abs(sin) < tol, 0.0, np.sign(sin)))
+
+
+def estimate(counts: ArrayLike, angles_rad: ArrayLike, min_peak_separation_rad: float = math.pi / 4) -> Estimate:
+    """Error signals from one scan's counts.
+
+    Args:
+        counts: photon counts, shape ``batch + (n,)``.
+        angles_rad: angle of each point, shape ``(n,)`` or ``batch + (n,)``, rad.
+        min_peak_separation_rad: the second peak is searched at least this far (around the
+            circle) from the first.
+
+    Returns:
+        :class:`Estimate`; ``theta_hat`` is 0 for a scan without photons.
+    """
+    counts = np.asarray(counts)
+    angles = np.broadcast_to(np.asarray(angles_rad, dtype=float), counts.shape)
+    sx, sy = _half_signs(angles)
+    e_x = np.sum(sx * counts, axis=-1)
+    e_y = np.sum(sy * counts, axis=-1)
+    total = np.sum(counts, axis=-1)
+
+    first = np.argmax(counts, axis=-1)[..., None]
+    a1 = np.take_along_axis(angles, first, axis=-1)
+    gap = np.abs(np.mod(angles - a1 + np.pi, 2.0 * np.pi) - np.pi)   # circular distance
+    allowed = gap >= min_peak_separation_rad - 1e-12
+    second = np.argmax(np.where(allowed, counts, -1), axis=-1)[..., None]
+    a2 = np.take_along_axis(angles, second, axis=-1)
+    direction = np.arctan2(np.sin(a2) - np.sin(a1), np.cos(a2) - np.cos(a1))[..., 0]
+    theta_hat = np.mod(direction + np.pi / 2, np.pi) - np.pi / 2
+    theta_hat = np.where(total > 0, theta_hat, 0.0)
+    return Estimate(e_x.astype(float), e_y.astype(float), theta_hat, total)
+
+
+def next_command_nm(centre_nm: ArrayLike, est: Estimate, config: ControllerConfig) -> Array:
+    """Eq. (8): the stage command answering a scan taken at ``centre_nm``.
+
+    Args:
+        centre_nm: scan centre (x, y, focal z) of the scan, shape ``batch + (3,)``, nm.
+
+    Returns:
+        commanded stage position, shape ``batch + (3,)``, nm.
+    """
+    signals = np.stack([est.e_x, est.e_y, est.theta_hat], axis=-1)
+    return np.asarray(centre_nm, dtype=float) + config.gains * signals

@@ -1,0 +1,189 @@
+"""graph: start the tracker graph where ``ros2 launch`` is missing (the PyPI wheels).
+
+Each node of :data:`~dh_tracker_control.graph_description.GRAPH` runs in its own process,
+from its installed executable (what ``ros2 run`` would start), with the same params files
+as the launch file. The command prints each episode's result, stops the graph when the
+instrument has finished, stops everything cleanly on Ctrl-C, and exits non-zero with a
+message naming the node if a node dies.
+
+    graph --clock-mode lockstep --duration-s 10 --diffusion-um2-per-s 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .graph_description import CLOCK_MODES, GRAPH, NodeSpec, params_files
+from .report import format_summary
+
+__all__ = ["GraphProcess", "node_command", "main"]
+
+
+def executable_path(spec: NodeSpec) -> str:
+    """The installed executable of a node, as ``ros2 run`` finds it."""
+    from ament_index_python.packages import get_package_prefix
+
+    return os.path.join(get_package_prefix(spec.package), "lib", spec.package, spec.executable)
+
+
+def node_command(spec: NodeSpec, files: list[str]) -> list[str]:
+    """Command line of one node: executable, node name, params files in load order."""
+    cmd = [executable_path(spec), "--ros-args", "-r", f"__node:={spec.name}"]
+    for f in files:
+        cmd += ["--params-file", f]
+    return cmd
+
+
+def write_overrides(path: str, overrides: dict[str, dict[str, object]]) -> str:
+    """Write ``{node: {param: value}}`` as a params file. (A node's section in a params
+    file outranks ``-p`` on the command line, so overrides must be a later file.)"""
+    import yaml
+
+    with open(path, "w") as f:
+        yaml.safe_dump({node: {"ros__parameters": params}
+                        for node, params in overrides.items()}, f)
+    return path
+
+
+@dataclass
+class GraphProcess:
+    """The running processes of a graph."""
+
+    procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+
+    def start(self, name: str, cmd: list[str]) -> None:
+        self.procs[name] = subprocess.Popen(cmd, start_new_session=True)
+
+    def exited(self) -> dict[str, int]:
+        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """SIGINT every running node, then SIGKILL what has not exited after ``timeout_s``."""
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + timeout_s
+        for p in self.procs.values():
+            try:
+                p.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def _parse(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--clock-mode", choices=CLOCK_MODES, default="lockstep")
+    parser.add_argument("--params-file", action="append", default=[],
+                        help="extra params file, loaded after the defaults (repeatable)")
+    parser.add_argument("--duration-s", type=float, help="episode length, s")
+    parser.add_argument("--episodes", type=int, help="number of episodes")
+    parser.add_argument("--seed", type=int, help="seed of the first episode")
+    parser.add_argument("--diffusion-um2-per-s", type=float, help="D, um^2/s")
+    parser.add_argument("--no-sim-hardware", action="store_true",
+                        help="leave out the simulated instrument and stage (real drivers)")
+    parser.add_argument("--timeout-s", type=float, default=0.0,
+                        help="stop the graph after this wall time (0: no limit)")
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the graph; returns the process exit code."""
+    args = _parse(argv)
+    files = params_files(args.clock_mode) + args.params_file
+    for f in files:
+        if not os.path.isfile(f):
+            print(f"graph: params file {f} does not exist", file=sys.stderr)
+            return 2
+    instrument = {k: v for k, v in (("episode_duration_s", args.duration_s),
+                                    ("episodes", args.episodes), ("seed", args.seed),
+                                    ("diffusion_um2_per_s", args.diffusion_um2_per_s))
+                  if v is not None}
+    if instrument:
+        tmp = tempfile.mkdtemp(prefix="dh_graph_")
+        files = files + [write_overrides(os.path.join(tmp, "overrides.yaml"),
+                                         {"instrument": instrument})]
+
+    import rclpy
+    from dh_tracker_msgs.msg import EpisodeResult
+    from dh_tracker_sim import topics
+
+    rclpy.init(args=None)
+    node = rclpy.create_node("graph_monitor")
+    results: list[EpisodeResult] = []
+    node.create_subscription(EpisodeResult, topics.EPISODE_RESULT, results.append,
+                             topics.EVENTS_QOS)
+    graph = GraphProcess()
+    stopping = {"signal": None}
+
+    def on_signal(signum: int, _frame: object) -> None:
+        stopping["signal"] = signum
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    code = 0
+    started = time.monotonic()
+    try:
+        for spec in GRAPH:
+            if spec.hardware and args.no_sim_hardware:
+                continue
+            graph.start(spec.name, node_command(spec, files))
+        while True:
+            rclpy.spin_once(node, timeout_sec=0.1)
+            exited = graph.exited()
+            if stopping["signal"] is not None:
+                print("graph: interrupted, stopping the nodes", file=sys.stderr)
+                break
+            if exited.get("instrument") == 0:
+                # Give the supervisor a moment to publish the last result.
+                end = time.monotonic() + 2.0
+                expected = args.episodes or 1
+                while time.monotonic() < end and len(results) < expected:
+                    rclpy.spin_once(node, timeout_sec=0.05)
+                break
+            failed = {n: c for n, c in exited.items()}
+            if failed:
+                for name, rc in failed.items():
+                    print(f"graph: node '{name}' exited unexpectedly with code {rc}",
+                          file=sys.stderr)
+                code = 1
+                break
+            if args.timeout_s and time.monotonic() - started > args.timeout_s:
+                print(f"graph: stopping after the {args.timeout_s:g} s timeout", file=sys.stderr)
+                code = 1
+                break
+    finally:
+        graph.stop()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    for r in results:
+        print(format_summary(_summary(r), f"graph episode {r.episode_index} (seed {r.seed}, "
+                                          f"{r.duration:g} s, D = {r.diffusion_coefficient * 1e12:g}"
+                                          " um^2/s)"))
+    return code
+
+
+def _summary(r: object) -> dict[str, float]:
+    mae = np.asarray(r.mae) * 1e9  # type: ignore[attr-defined]
+    return {
+        "tracking_time_s": r.tracking_time,  # type: ignore[attr-defined]
+        "lost_fraction": float(r.lost),  # type: ignore[attr-defined]
+        "error_xy_nm": r.error_xy * 1e9,  # type: ignore[attr-defined]
+        "error_xyz_nm": r.error_xyz * 1e9,  # type: ignore[attr-defined]
+        "mae_x_nm": mae[0], "mae_y_nm": mae[1], "mae_z_nm": mae[2],
+        "mean_counts_per_scan": r.mean_counts_per_scan,  # type: ignore[attr-defined]
+        "count_rate_kcps": r.count_rate * 1e-3,  # type: ignore[attr-defined]
+    }
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,165 @@
+"""supervisor: watches a simulated episode, detects loss and publishes episode results.
+
+Pairs each photon scan (whose centre is the stage position x_s[k]) with the particle's
+ground truth x_p[k] by stamp, accounts the tracking error with the same
+:class:`~dh_tracker_control.core.metrics.MetricsAccumulator` as the reference runner, and
+publishes ``episode/result`` when the episode ends or, with ``end_episode_on_loss``, as
+soon as |x_s - x_p| > gamma (then it asks the instrument to end the episode).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult, PhotonScan
+from dh_tracker_sim import topics
+from dh_tracker_sim.conversions import point_to_nm, stamp_to_ns
+from dh_tracker_sim.core.validation import check_range
+from dh_tracker_sim.ros_params import Param, declare, run_node, validate_changes
+from geometry_msgs.msg import PointStamped
+from rclpy.node import Node
+from std_srvs.srv import Trigger
+
+from .core.metrics import MetricsAccumulator
+
+__all__ = ["Supervisor", "SUPERVISOR_PARAMS", "main"]
+
+SUPERVISOR_PARAMS = (
+    Param("gamma_nm", 500.0, "loss threshold on the 3D distance |x_s - x_p|, nm", 1e-3, 1e9),
+    Param("end_episode_on_loss", True, "ask the instrument to end an episode once it is lost"),
+    Param("rate_hz", 2000.0, "scan rate of the instrument, Hz", 1.0, 1e5, read_only=True),
+    Param("background_counts", 1.0, "N_B, to report the signal count rate per lobe", 0.0, 50.0),
+)
+
+
+def _check(values: dict[str, Any]) -> float:
+    return check_range("gamma_nm", values["gamma_nm"], 0.0, 1e9, low_open=True)
+
+
+@dataclass
+class _Episode:
+    """Bookkeeping of one episode: scans accounted in order, until published."""
+
+    acc: MetricsAccumulator
+    start: EpisodeEvent | None = None
+    expected_scans: int | None = None
+    end_stamp: Any = None
+    next_scan: int = 0
+    n_points: int = 0
+    published: bool = False
+    pending: dict[int, tuple[np.ndarray, int, int]] = field(default_factory=dict)
+
+
+class Supervisor(Node):
+    """Episode supervisor; see the module docstring."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("supervisor", **kwargs)
+        self._values = declare(self, SUPERVISOR_PARAMS)
+        _check(self._values)
+        validate_changes(self, SUPERVISOR_PARAMS, _check,
+                         lambda _c, values: self._values.update(values))
+        self._result_pub = self.create_publisher(EpisodeResult, topics.EPISODE_RESULT,
+                                                 topics.EVENTS_QOS)
+        self.create_subscription(PhotonScan, topics.PHOTON_SCAN, self._on_scan, topics.LOOP_QOS)
+        self.create_subscription(PointStamped, topics.GROUND_TRUTH, self._on_truth,
+                                 topics.LOOP_QOS)
+        self.create_subscription(EpisodeEvent, topics.EPISODE_EVENT, self._on_event,
+                                 topics.EVENTS_QOS)
+        self._end_client = self.create_client(Trigger, topics.END_EPISODE_SERVICE)
+        # Scans and ground truth arrive on separate topics: pair them by stamp, then account
+        # them in scan order per episode, whatever order the messages came in.
+        self._truth: dict[int, np.ndarray] = {}
+        self._scans: dict[int, PhotonScan] = {}
+        self._episodes: dict[int, _Episode] = {}
+        self.results: list[EpisodeResult] = []
+
+    def _episode(self, index: int) -> _Episode:
+        if index not in self._episodes:
+            self._episodes[index] = _Episode(MetricsAccumulator(1, self._values["gamma_nm"]))
+        return self._episodes[index]
+
+    def _on_event(self, msg: EpisodeEvent) -> None:
+        episode = self._episode(msg.episode_index)
+        if msg.event == EpisodeEvent.EVENT_START:
+            episode.start = msg
+        elif msg.event == EpisodeEvent.EVENT_END:
+            episode.start = episode.start or msg
+            episode.expected_scans = int(msg.scans)
+            episode.end_stamp = msg.header.stamp
+        self._advance(msg.episode_index)
+
+    def _on_truth(self, msg: PointStamped) -> None:
+        key = stamp_to_ns(msg.header.stamp)
+        self._truth[key] = point_to_nm(msg.point)
+        self._match(key)
+
+    def _on_scan(self, msg: PhotonScan) -> None:
+        key = stamp_to_ns(msg.header.stamp)
+        self._scans[key] = msg
+        self._match(key)
+
+    def _match(self, key: int) -> None:
+        if key not in self._truth or key not in self._scans:
+            return
+        particle = self._truth.pop(key)
+        scan = self._scans.pop(key)
+        episode = self._episode(scan.episode_index)
+        if scan.scan_index >= episode.next_scan and not episode.published:
+            episode.pending[scan.scan_index] = (point_to_nm(scan.centre) - particle,
+                                                int(sum(scan.counts)), len(scan.counts))
+        self._advance(scan.episode_index)
+
+    def _advance(self, index: int) -> None:
+        episode = self._episode(index)
+        if episode.published or episode.start is None:
+            return
+        while episode.next_scan in episode.pending:
+            error, total, episode.n_points = episode.pending.pop(episode.next_scan)
+            episode.next_scan += 1
+            alive = episode.acc.add(error[None, :], np.array([total]))
+            if not alive[0] and self._values["end_episode_on_loss"]:
+                self._publish(episode, None)
+                if self._end_client.service_is_ready():
+                    self._end_client.call_async(Trigger.Request())
+                return
+        if episode.expected_scans is not None and episode.next_scan >= episode.expected_scans:
+            self._publish(episode, episode.end_stamp)
+
+    def _publish(self, state: _Episode, stamp: Any) -> None:
+        state.published = True
+        episode = state.start
+        assert episode is not None
+        m = state.acc.result(1.0 / self._values["rate_hz"], state.n_points,
+                             self._values["background_counts"])
+        result = EpisodeResult(
+            episode_index=episode.episode_index, seed=episode.seed,
+            diffusion_coefficient=episode.diffusion_coefficient, duration=episode.duration,
+            tracking_time=float(m.tracking_time_s[0]), lost=bool(m.lost[0]),
+            scans=int(m.tracked_scans[0]),
+            error_xy=_nan_m(m.error_xy_nm[0]), error_xyz=_nan_m(m.error_xyz_nm[0]),
+            mae=[_nan_m(v) for v in m.mae_nm[0]],
+            mean_counts_per_scan=float(m.mean_counts_per_scan[0]),
+            count_rate=float(m.count_rate_kcps[0]) * 1e3)
+        result.header.stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
+        self._result_pub.publish(result)
+        self.results.append(result)
+        self.get_logger().info(
+            f"episode {episode.episode_index}: tracked {result.tracking_time:.3f} s "
+            f"of {episode.duration:.3f} s{' (lost)' if result.lost else ''}, "
+            f"E_xy {result.error_xy * 1e9:.1f} nm, E_xyz {result.error_xyz * 1e9:.1f} nm")
+
+
+def _nan_m(value_nm: float) -> float:
+    return float(value_nm) * 1e-9
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``ros2 run dh_tracker_control supervisor``."""
+    run_node(Supervisor, args)
+
+
+if __name__ == "__main__":
+    main()

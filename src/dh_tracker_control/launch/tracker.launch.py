@@ -1,0 +1,37 @@
+"""ros2 launch dh_tracker_control tracker.launch.py [clock_mode:=realtime] [use_sim_hardware:=false]
+
+Starts the nodes of dh_tracker_control.graph_description.GRAPH with the installed params
+files. With use_sim_hardware:=false the simulated instrument and stage are left out, for
+real drivers that provide photon_scan and stage/state.
+"""
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+from dh_tracker_control.graph_description import GRAPH, params_files
+
+
+def _nodes(context):
+    mode = LaunchConfiguration("clock_mode").perform(context)
+    sim = LaunchConfiguration("use_sim_hardware").perform(context).lower() in ("true", "1")
+    extra = LaunchConfiguration("params_file").perform(context)
+    files = params_files(mode) + ([extra] if extra else [])
+    return [
+        Node(package=spec.package, executable=spec.executable, name=spec.name,
+             parameters=files, output="screen")
+        for spec in GRAPH if sim or not spec.hardware
+    ]
+
+
+def generate_launch_description():
+    return LaunchDescription([
+        DeclareLaunchArgument("clock_mode", default_value="lockstep",
+                              description="lockstep (deterministic) or realtime (2 kHz timers)"),
+        DeclareLaunchArgument("use_sim_hardware", default_value="true",
+                              description="start the simulated instrument and stage"),
+        DeclareLaunchArgument("params_file", default_value="",
+                              description="extra params file loaded after the defaults"),
+        OpaqueFunction(function=_nodes),
+    ])

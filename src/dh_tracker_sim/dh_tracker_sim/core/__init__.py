@@ -1,0 +1,21 @@
+"""Pure-numpy core of the simulated instrument (no ROS imports)."""
+
+from .config import (
+    DEFAULT_ROTATION_RAD_PER_NM,
+    PAPER_ROTATION_RAD_PER_NM,
+    MotionConfig,
+    PsfConfig,
+    ScanConfig,
+    StageConfig,
+)
+from .validation import ConfigError
+
+__all__ = [
+    "ConfigError",
+    "DEFAULT_ROTATION_RAD_PER_NM",
+    "MotionConfig",
+    "PAPER_ROTATION_RAD_PER_NM",
+    "PsfConfig",
+    "ScanConfig",
+    "StageConfig",
+]

@@ -1,0 +1,272 @@
+"""instrument: simulated particle + DH-PSF + photon counter, publishing one scan per period.
+
+Clock modes (``clock_mode``):
+
+* ``lockstep``: the instrument is the clock master. It publishes /clock, the particle's
+  ground truth and scan k, then waits for the stage state answering scan k (its stamp is
+  scan k's stamp) before it measures scan k+1. Deterministic at any machine speed.
+* ``realtime``: a 2 kHz timer measures a scan at the latest stage state each period, as a
+  hardware photon counter would. The fraction of scans built on the state answering the
+  previous scan is counted as "fresh".
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from dh_tracker_msgs.msg import EpisodeEvent, PhotonScan
+from geometry_msgs.msg import PointStamped
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_srvs.srv import Trigger
+
+from . import topics
+from .conversions import nm_to_point, ns_to_stamp, point_to_nm, stamp_to_ns
+from .core.config import MotionConfig, PsfConfig, ScanConfig
+from .core.instrument import measure_scan
+from .core.physics import brownian_trajectory_nm, scan_angles_rad
+from .core.validation import check_range
+from .ros_params import M_PER_NM, Param, declare, run_node, validate_changes
+
+__all__ = ["Instrument", "INSTRUMENT_PARAMS", "main"]
+
+INSTRUMENT_PARAMS = (
+    Param("seed", 0, "seed of episode 0's random streams; episode i uses seed + i", 0, 2**62),
+    Param("diffusion_um2_per_s", 1.0, "particle diffusion coefficient D, um^2/s", 0.0, 1000.0),
+    Param("rate_hz", 2000.0, "scans per second (controller update rate)", 1.0, 1e5,
+          read_only=True),
+    Param("peak_counts", 22.565, "G: expected counts at a lobe centre per scan point", 0.0, 300.0),
+    Param("lobe_radius_nm", 971.9, "distance from the particle to each lobe centre, nm",
+          1.0, 1e5),
+    Param("lobe_sigma_nm", 200.0, "sigma_DH: standard deviation of each lobe, nm", 1.0, 1e5),
+    Param("rotation_rad_per_nm", 0.001, "k_theta: lobe rotation per nm of defocus, rad/nm",
+          1e-9, 10.0),
+    Param("background_counts", 1.0, "N_B: background counts per scan point", 0.0, 50.0),
+    Param("n_points", 15, "scan points per circular scan", 3, 1024),
+    Param("scan_radius_nm", 1200.0, "scan circle radius, nm", 1.0, 1e5),
+    Param("clock_mode", "lockstep", "how scans are paced", choices=("lockstep", "realtime"),
+          read_only=True),
+    Param("episode_duration_s", 10.0, "length of each episode, s", 1e-3, 1e5),
+    Param("episodes", 1, "episodes to run before stopping (0: run forever)", 0, 2**31),
+    Param("shutdown_when_done", True, "exit the process after the last episode"),
+    Param("wait_for_graph", True,
+          "lockstep: start only once a tracker subscribes and a stage publishes"),
+    Param("resend_timeout_s", 0.5,
+          "lockstep: re-publish the pending scan if no stage state answers within this time, s",
+          1e-3, 60.0),
+    Param("frame_id", "stage", "frame of the scan centre and the ground truth"),
+)
+
+
+def build_config(values: dict[str, Any]) -> tuple[PsfConfig, ScanConfig, MotionConfig]:
+    """Core configuration from parameter values; raises ConfigError when invalid."""
+    psf = PsfConfig(peak_counts=values["peak_counts"], lobe_radius_nm=values["lobe_radius_nm"],
+                    lobe_sigma_nm=values["lobe_sigma_nm"],
+                    rotation_rad_per_nm=values["rotation_rad_per_nm"],
+                    background_counts=values["background_counts"])
+    scan = ScanConfig(n_points=values["n_points"], scan_radius_nm=values["scan_radius_nm"],
+                      rate_hz=values["rate_hz"])
+    motion = MotionConfig(diffusion_um2_per_s=values["diffusion_um2_per_s"])
+    check_range("episode_duration_s", values["episode_duration_s"], 0.0, 1e5, low_open=True)
+    return psf, scan, motion
+
+
+class Instrument(Node):
+    """Simulated photon-counting instrument; see the module docstring."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("instrument", **kwargs)
+        values = declare(self, INSTRUMENT_PARAMS)
+        self._psf, self._scan, self._motion = build_config(values)
+        self._values = values
+        validate_changes(self, INSTRUMENT_PARAMS, build_config, self._apply)
+        self._lockstep = values["clock_mode"] == "lockstep"
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+
+        self._scan_pub = self.create_publisher(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
+        self._truth_pub = self.create_publisher(PointStamped, topics.GROUND_TRUTH, topics.LOOP_QOS)
+        self._event_pub = self.create_publisher(EpisodeEvent, topics.EPISODE_EVENT,
+                                                topics.EVENTS_QOS)
+        self._clock_pub = self.create_publisher(ClockMsg, "/clock", 10) if self._lockstep else None
+        self.create_subscription(PointStamped, topics.STAGE_STATE, self._on_state,
+                                 topics.STATE_QOS)
+        self.create_service(Trigger, topics.END_EPISODE_SERVICE, self._on_end_request)
+
+        self._stage_nm = np.zeros(3)
+        self._state_stamp_ns = -1
+        self._episode = -1
+        self._total_scans = 0          # scans over all episodes: the lockstep clock
+        self._k = 0
+        self._pending_ns = -1          # lockstep: stamp of the scan awaiting its stage state
+        self._sent_at = self._steady.now()
+        self._running = False
+        self.scans_published = 0
+        self.fresh_scans = 0
+        self.done = False
+
+        if self._lockstep:
+            self._timer = self.create_timer(0.05, self._lockstep_watchdog, clock=self._steady)
+        else:
+            self._timer = self.create_timer(self._scan.period_s, self._realtime_tick,
+                                            clock=self._steady)
+            self._start_episode()
+        self.get_logger().info(
+            f"instrument ready: {values['clock_mode']}, D={self._motion.diffusion_um2_per_s} "
+            f"um^2/s, {self._scan.n_points} points at {self._scan.rate_hz:g} Hz, "
+            f"seed {values['seed']}")
+
+    # -- parameters -------------------------------------------------------------------
+    def _apply(self, config: object, values: dict[str, Any]) -> None:
+        self._psf, self._scan, self._motion = config  # type: ignore[misc]
+        self._values = values
+
+    # -- episodes ---------------------------------------------------------------------
+    @property
+    def _period_ns(self) -> int:
+        return int(round(1e9 / self._scan.rate_hz))
+
+    def _now_ns(self) -> int:
+        if self._lockstep:
+            return self._total_scans * self._period_ns
+        return self.get_clock().now().nanoseconds
+
+    def _start_episode(self) -> None:
+        self._episode += 1
+        self._seed = int(self._values["seed"]) + self._episode
+        self._n_scans = max(1, int(round(self._values["episode_duration_s"] * self._scan.rate_hz)))
+        # Each episode starts with the particle at the scan centre, wherever the stage is
+        # (the origin for the first episode, as in the reference runner).
+        self._trajectory = brownian_trajectory_nm(
+            self._seed, self._n_scans, self._motion.diffusion_um2_per_s, self._scan.period_s,
+            start_nm=self._stage_nm.copy())
+        self._k = 0
+        self._angles = scan_angles_rad(self._scan.n_points).tolist()
+        self._running = True
+        self._publish_event(EpisodeEvent.EVENT_START)
+        self.get_logger().info(f"episode {self._episode} started (seed {self._seed}, "
+                               f"{self._n_scans} scans)")
+
+    def _end_episode(self) -> None:
+        self._running = False
+        self._publish_event(EpisodeEvent.EVENT_END)
+        self.get_logger().info(f"episode {self._episode} ended after {self._k} scans")
+        episodes = int(self._values["episodes"])
+        if episodes and self._episode + 1 >= episodes:
+            self.done = True
+            return
+        self._start_episode()
+        if self._lockstep:
+            self._publish_scan()
+
+    def _publish_event(self, event: int) -> None:
+        msg = EpisodeEvent(episode_index=self._episode, seed=self._seed,
+                           diffusion_coefficient=self._motion.diffusion_um2_per_s * 1e-12,
+                           duration=self._n_scans * self._scan.period_s, scans=self._k,
+                           event=event)
+        msg.header.stamp = ns_to_stamp(self._now_ns())
+        msg.header.frame_id = str(self._values["frame_id"])
+        self._event_pub.publish(msg)
+
+    def _on_end_request(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if not self._running:
+            response.success, response.message = False, "no episode is running"
+            return response
+        response.success, response.message = True, f"ended episode {self._episode} at scan {self._k}"
+        self._end_episode()
+        return response
+
+    # -- scans ------------------------------------------------------------------------
+    def _publish_scan(self) -> None:
+        """Measure and publish scan k at the current stage position."""
+        stamp_ns = self._now_ns()
+        stamp = ns_to_stamp(stamp_ns)
+        frame = str(self._values["frame_id"])
+        particle = self._trajectory[self._k]
+        counts = measure_scan(self._seed, self._k, self._stage_nm, particle, self._psf, self._scan)
+        msg = PhotonScan(scan_index=self._k, episode_index=self._episode,
+                         centre=nm_to_point(self._stage_nm),
+                         radius=self._scan.scan_radius_nm * M_PER_NM,
+                         angles=self._angles, counts=counts.astype(np.uint32).tolist(),
+                         dwell_time=self._scan.dwell_time_s)
+        msg.header.stamp, msg.header.frame_id = stamp, frame
+        # The scan first: it is on the loop's critical path; truth and clock are not.
+        self._scan_pub.publish(msg)
+        truth = PointStamped(point=nm_to_point(particle))
+        truth.header.stamp, truth.header.frame_id = stamp, frame
+        self._truth_pub.publish(truth)
+        if self._clock_pub is not None:
+            self._clock_pub.publish(ClockMsg(clock=stamp))
+        self.scans_published += 1
+        self._pending_ns = stamp_ns
+        self._sent_at = self._steady.now()
+
+    def _advance(self) -> None:
+        self._k += 1
+        self._total_scans += 1
+        if self._k >= self._n_scans:
+            self._end_episode()
+
+    def _on_state(self, msg: PointStamped) -> None:
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        self._stage_nm = point_to_nm(msg.point)
+        self._state_stamp_ns = stamp_ns
+        if not self._lockstep or not self._running or stamp_ns != self._pending_ns:
+            return
+        self._pending_ns = -1
+        self._advance()
+        if self._running:
+            self._publish_scan()
+
+    def _lockstep_watchdog(self) -> None:
+        if self.done or not self._graph_ready():
+            return
+        if self._episode < 0:
+            self._start_episode()
+            self._publish_scan()
+            return
+        waited = (self._steady.now() - self._sent_at).nanoseconds * 1e-9
+        if self._running and self._pending_ns >= 0 and waited > self._values["resend_timeout_s"]:
+            self.get_logger().warn(f"no stage state for scan {self._k} after {waited:.2f} s; "
+                                   "re-sending it", throttle_duration_sec=5.0)
+            self._publish_scan()
+
+    def _graph_ready(self) -> bool:
+        if not self._values["wait_for_graph"]:
+            return True
+        return (self.count_subscribers(topics.PHOTON_SCAN) > 0
+                and self.count_publishers(topics.STAGE_STATE) > 0)
+
+    def _realtime_tick(self) -> None:
+        if not self._running:
+            return
+        if self._k > 0 and self._state_stamp_ns == self._last_stamp_ns:
+            self.fresh_scans += 1
+        self._publish_scan()
+        self._last_stamp_ns = self._pending_ns
+        self._advance()
+
+    _last_stamp_ns = -2
+
+    @property
+    def shutdown_when_done(self) -> bool:
+        """Whether the process should exit after the last episode."""
+        return bool(self._values["shutdown_when_done"])
+
+    def drained(self) -> bool:
+        """True 0.3 s after the last episode ended, so subscribers got its last messages."""
+        return (self._steady.now() - self._sent_at).nanoseconds > 300_000_000
+
+
+def _finished(node: Instrument) -> bool:
+    return node.done and bool(node.shutdown_when_done) and node.drained()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``ros2 run dh_tracker_sim instrument``."""
+    run_node(Instrument, args, finished=_finished)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,111 @@
+"""stage: simulated galvo (x, y) and piezo (z) actuator.
+
+Subscribes ``stage/command`` and publishes ``stage/state`` (both geometry_msgs/PointStamped,
+m). The state's stamp is the stamp of the command it realises, so the instrument can tell
+which scan a state answers.
+
+* ``lockstep``: each command is applied at once (one model step) and answered by a state.
+* ``realtime``: a timer at ``rate_hz`` steps the model towards the latest command and
+  publishes the state; without new commands the stage holds (or settles at) its target.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import PointStamped
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+
+from . import topics
+from .conversions import nm_to_point, point_to_nm
+from .core.config import StageConfig
+from .core.physics import stage_step_nm
+from .ros_params import Param, declare, run_node, validate_changes
+
+__all__ = ["Stage", "STAGE_PARAMS", "main"]
+
+STAGE_PARAMS = (
+    Param("bandwidth_xy_hz", 0.0, "galvo -3 dB bandwidth, Hz (0: ideal, no lag)", 0.0, 1e7),
+    Param("bandwidth_z_hz", 0.0, "piezo -3 dB bandwidth, Hz (0: ideal, no lag)", 0.0, 1e7),
+    Param("travel_xy_nm", 100_000.0, "galvo half-range: x, y clipped to +/- this, nm", 1.0, 1e9),
+    Param("travel_z_nm", 100_000.0, "piezo half-range: z clipped to +/- this, nm", 1.0, 1e9),
+    Param("rate_hz", 2000.0, "model update rate (realtime state publication rate), Hz",
+          1.0, 1e5, read_only=True),
+    Param("clock_mode", "lockstep", "answer each command (lockstep) or run on a timer",
+          choices=("lockstep", "realtime"), read_only=True),
+    Param("frame_id", "stage", "frame of the published state"),
+)
+
+
+def build_config(values: dict[str, Any]) -> StageConfig:
+    """Core configuration from parameter values; raises ConfigError when invalid."""
+    return StageConfig(bandwidth_xy_hz=values["bandwidth_xy_hz"],
+                       bandwidth_z_hz=values["bandwidth_z_hz"],
+                       travel_xy_nm=values["travel_xy_nm"], travel_z_nm=values["travel_z_nm"])
+
+
+class Stage(Node):
+    """Simulated stage; see the module docstring."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("stage", **kwargs)
+        values = declare(self, STAGE_PARAMS)
+        self._config = build_config(values)
+        self._period_s = 1.0 / values["rate_hz"]
+        self._frame = str(values["frame_id"])
+        validate_changes(self, STAGE_PARAMS, build_config, self._apply)
+        self._position_nm = np.zeros(3)
+        self._target_nm = np.zeros(3)
+        self._stamp = self.get_clock().now().to_msg()
+        self._state_pub = self.create_publisher(PointStamped, topics.STAGE_STATE, topics.STATE_QOS)
+        self.create_subscription(PointStamped, topics.STAGE_COMMAND, self._on_command,
+                                 topics.LOOP_QOS)
+        self._lockstep = values["clock_mode"] == "lockstep"
+        if not self._lockstep:
+            self.create_timer(self._period_s, self._tick,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._publish()   # latched: late subscribers learn where the stage is
+        self.get_logger().info(f"stage ready: {values['clock_mode']}, "
+                               f"bandwidth xy {self._config.bandwidth_xy_hz:g} Hz, "
+                               f"z {self._config.bandwidth_z_hz:g} Hz")
+
+    def _apply(self, config: object, values: dict[str, Any]) -> None:
+        self._config = config  # type: ignore[assignment]
+        self._frame = str(values["frame_id"])
+
+    def _step(self) -> None:
+        lag_xy, lag_z = self._config.lag_factors(self._period_s)
+        self._position_nm = stage_step_nm(self._position_nm, self._target_nm, lag_xy, lag_z,
+                                          self._config.travel_xy_nm, self._config.travel_z_nm)
+
+    def _publish(self) -> None:
+        msg = PointStamped(point=nm_to_point(self._position_nm))
+        msg.header.stamp, msg.header.frame_id = self._stamp, self._frame
+        self._state_pub.publish(msg)
+
+    def _on_command(self, msg: PointStamped) -> None:
+        target = point_to_nm(msg.point)
+        if not np.all(np.isfinite(target)):
+            self.get_logger().error(f"dropping non-finite stage command {target} nm",
+                                    throttle_duration_sec=1.0)
+            return
+        self._target_nm = target
+        self._stamp = msg.header.stamp
+        if self._lockstep:
+            self._step()
+            self._publish()
+
+    def _tick(self) -> None:
+        self._step()
+        self._publish()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``ros2 run dh_tracker_sim stage``."""
+    run_node(Stage, args)
+
+
+if __name__ == "__main__":
+    main()

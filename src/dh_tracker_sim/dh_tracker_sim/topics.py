@@ -1,0 +1,49 @@
+"""Topic names, types and QoS of the tracker graph: the hardware contract in code.
+
+| topic                  | type                          | from -> to                     | QoS |
+|------------------------|-------------------------------|--------------------------------|-----|
+| photon_scan            | dh_tracker_msgs/PhotonScan    | instrument -> tracker          | LOOP |
+| stage/command          | geometry_msgs/PointStamped    | tracker -> stage               | LOOP |
+| stage/state            | geometry_msgs/PointStamped    | stage -> instrument, tracker   | STATE |
+| tracker/estimate       | dh_tracker_msgs/TrackerEstimate | tracker -> (bags, plots)     | LOOP |
+| particle/ground_truth  | geometry_msgs/PointStamped    | instrument (sim only) -> supervisor | LOOP |
+| episode/event          | dh_tracker_msgs/EpisodeEvent  | instrument (sim only) -> supervisor | EVENTS |
+| episode/result         | dh_tracker_msgs/EpisodeResult | supervisor -> (launcher, bags) | EVENTS |
+
+LOOP: reliable, keep last 100, volatile. Lockstep needs every message (a lost scan would
+stall the loop until the re-send timeout); on loopback reliability costs little, and depth
+100 absorbs a burst of 50 ms at 2 kHz without dropping.
+STATE: reliable, keep last 1, transient local: a node that starts late still gets the
+current stage position, as from a latched topic.
+EVENTS: reliable, keep last 100, transient local: episode events and results survive a
+subscriber that joins late.
+"""
+
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+__all__ = [
+    "PHOTON_SCAN", "STAGE_COMMAND", "STAGE_STATE", "TRACKER_ESTIMATE", "GROUND_TRUTH",
+    "EPISODE_EVENT", "EPISODE_RESULT", "END_EPISODE_SERVICE",
+    "LOOP_QOS", "STATE_QOS", "EVENTS_QOS",
+]
+
+PHOTON_SCAN = "photon_scan"
+STAGE_COMMAND = "stage/command"
+STAGE_STATE = "stage/state"
+TRACKER_ESTIMATE = "tracker/estimate"
+GROUND_TRUTH = "particle/ground_truth"
+EPISODE_EVENT = "episode/event"
+EPISODE_RESULT = "episode/result"
+END_EPISODE_SERVICE = "instrument/end_episode"
+
+LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+EVENTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
