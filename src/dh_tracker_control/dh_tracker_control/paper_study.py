@@ -38,19 +38,24 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-
-from dh_tracker_control.core import ControllerConfig, EpisodeConfig, estimate, run_episodes
 from dh_tracker_sim.core import MotionConfig, PsfConfig, ScanConfig
 from dh_tracker_sim.core.instrument import expected_scan_counts
 from dh_tracker_sim.core.physics import scan_angles_rad
+
+from dh_tracker_control.core import (
+    ControllerConfig,
+    EpisodeConfig,
+    estimate,
+    run_episodes,
+)
 
 __all__ = [
     "GEOMETRIES",
     "K_THETAS",
     "PAPER",
     "Reading",
-    "equilibrium_offset",
     "episode_config",
+    "equilibrium_offset",
     "main",
     "run_study",
     "theta_hat_noise",

@@ -52,7 +52,9 @@ INSTRUMENT_PARAMS = (
     Param("episodes", 1, "episodes to run before stopping (0: run forever)", 0, 2**31),
     Param("shutdown_when_done", True, "exit the process after the last episode"),
     Param("wait_for_graph", True,
-          "lockstep: start only once a tracker subscribes and a stage publishes"),
+          "lockstep: start only once min_scan_subscribers subscribe and a stage publishes"),
+    Param("min_scan_subscribers", 2,
+          "lockstep: photon_scan subscribers to wait for (tracker and supervisor)", 0, 1000),
     Param("resend_timeout_s", 0.5,
           "lockstep: re-publish the pending scan if no stage state answers within this time, s",
           1e-3, 60.0),
@@ -235,7 +237,9 @@ class Instrument(Node):
     def _graph_ready(self) -> bool:
         if not self._values["wait_for_graph"]:
             return True
-        return (self.count_subscribers(topics.PHOTON_SCAN) > 0
+        wanted = int(self._values["min_scan_subscribers"])
+        return (self.count_subscribers(topics.PHOTON_SCAN) >= wanted
+                and self.count_subscribers(topics.GROUND_TRUTH) >= min(wanted, 1)
                 and self.count_publishers(topics.STAGE_STATE) > 0)
 
     def _realtime_tick(self) -> None:

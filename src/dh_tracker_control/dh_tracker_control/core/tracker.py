@@ -102,7 +102,7 @@ def estimate(counts: ArrayLike, angles_rad: ArrayLike, min_peak_separation_rad: 
     Returns:
         :class:`Estimate`; ``theta_hat`` is 0 for a scan without photons.
     """
-    counts = np.asarray(counts)
+    counts = np.asarray(counts).astype(np.int64, copy=False)   # uint32 off the wire, too
     angles = np.broadcast_to(np.asarray(angles_rad, dtype=float), counts.shape)
     sx, sy = _half_signs(angles)
     e_x = np.sum(sx * counts, axis=-1)

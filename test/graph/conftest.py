@@ -1,0 +1,120 @@
+"""Harness for graph tests: real node processes on real DDS, loopback only, own domain."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import subprocess
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+import yaml
+
+rclpy = pytest.importorskip("rclpy", reason="graph tests need rclpy (run via make test)")
+
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+INSTALL = ROOT / "install"
+GRAPH_YAML = ROOT / "config" / "graph.yaml"
+_domains = itertools.count(int(os.environ.get("DH_TEST_DOMAIN_BASE", "60")))
+
+EXECUTABLES = {
+    "instrument": INSTALL / "dh_tracker_sim/lib/dh_tracker_sim/instrument",
+    "stage": INSTALL / "dh_tracker_sim/lib/dh_tracker_sim/stage",
+    "tracker": INSTALL / "dh_tracker_control/lib/dh_tracker_control/tracker",
+    "supervisor": INSTALL / "dh_tracker_control/lib/dh_tracker_control/supervisor",
+}
+
+
+class Graph:
+    """Starts nodes as processes in one ROS domain and collects messages in-process."""
+
+    def __init__(self, tmp_path: Path) -> None:
+        self.domain = next(_domains) % 100
+        self.tmp = tmp_path
+        self.env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain),
+                        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=self.domain)
+        self.node = rclpy.create_node("graph_test", context=self.context)
+        self.messages: dict[str, list] = defaultdict(list)
+        self.lock = threading.Lock()
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._spin = threading.Thread(target=self._spin_forever, daemon=True)
+        self._spin.start()
+
+    def _spin_forever(self) -> None:
+        while self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: BLE001 - shutting down
+                return
+
+    def listen(self, msg_type, topic: str, qos) -> None:
+        def store(msg):
+            with self.lock:
+                self.messages[topic].append(msg)
+        self.node.create_subscription(msg_type, topic, store, qos)
+
+    def received(self, topic: str) -> list:
+        with self.lock:
+            return list(self.messages[topic])
+
+    def start(self, name: str, **params) -> subprocess.Popen:
+        overrides = self.tmp / f"{name}_{len(self.procs)}.yaml"
+        overrides.write_text(yaml.safe_dump({name: {"ros__parameters": params}}))
+        log = open(self.tmp / f"{name}.log", "a")
+        cmd = [str(EXECUTABLES[name]), "--ros-args", "-r", f"__node:={name}",
+               "--params-file", str(GRAPH_YAML), "--params-file", str(overrides)]
+        proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT)
+        self.procs[name] = proc
+        return proc
+
+    def log(self, name: str) -> str:
+        return (self.tmp / f"{name}.log").read_text()
+
+    def wait_for(self, predicate, timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if predicate():
+                return
+            time.sleep(0.05)
+        logs = "\n".join(f"--- {n}\n{self.log(n)[-2000:]}" for n in self.procs)
+        raise AssertionError(f"timed out after {timeout_s} s waiting for {what}\n{logs}")
+
+    def stop(self, name: str | None = None) -> None:
+        names = [name] if name else list(self.procs)
+        for n in names:
+            p = self.procs[n]
+            if p.poll() is None:
+                p.send_signal(2)
+        for n in names:
+            p = self.procs[n]
+            try:
+                p.wait(5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+    def close(self) -> None:
+        self.stop()
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self._spin.join(2)
+
+
+@pytest.fixture
+def graph(tmp_path):
+    missing = [str(p) for p in EXECUTABLES.values() if not p.exists()]
+    if missing:
+        pytest.fail(f"workspace not built (missing {missing}); run `make build`")
+    g = Graph(tmp_path)
+    yield g
+    g.close()

@@ -1,0 +1,159 @@
+"""The node graph on real rclpy + Fast DDS: tracking, determinism, equivalence, contract."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from dh_tracker_control.core import EpisodeConfig, estimate, next_command_nm, run_episodes
+from dh_tracker_control.core.tracker import ControllerConfig
+from dh_tracker_msgs.msg import EpisodeResult, PhotonScan
+from dh_tracker_sim import topics
+from dh_tracker_sim.conversions import point_to_nm
+from geometry_msgs.msg import Point, PointStamped
+
+DURATION_S = 1.0
+
+
+def run_lockstep(graph, seed=0, duration_s=DURATION_S, **instrument):
+    graph.listen(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
+    graph.listen(EpisodeResult, topics.EPISODE_RESULT, topics.EVENTS_QOS)
+    for name in ("stage", "tracker", "supervisor"):
+        graph.start(name)
+    # tracker, supervisor and this test subscribe to the scans
+    graph.start("instrument", seed=seed, episode_duration_s=duration_s, min_scan_subscribers=3,
+                **instrument)
+    graph.wait_for(lambda: graph.received(topics.EPISODE_RESULT), 60, "the episode result")
+    scans = int(round(duration_s * 2000))
+    graph.wait_for(lambda: len({m.scan_index for m in graph.received(topics.PHOTON_SCAN)})
+                   >= scans, 10, "all photon scans")
+    by_index = {}
+    for m in graph.received(topics.PHOTON_SCAN):
+        by_index[m.scan_index] = m
+    ordered = [by_index[k] for k in range(scans)]
+    counts = np.array([list(m.counts) for m in ordered])
+    centres = np.array([point_to_nm(m.centre) for m in ordered])
+    return graph.received(topics.EPISODE_RESULT)[0], counts, centres
+
+
+def test_lockstep_graph_tracks_and_equals_the_reference_runner(graph):
+    result, counts, centres = run_lockstep(graph, seed=3)
+    assert not result.lost and result.tracking_time == pytest.approx(DURATION_S)
+    ref = run_episodes(EpisodeConfig(duration_s=DURATION_S), [3], record=True)
+    # Counts are integers drawn from the same counter-based streams: identical. Positions
+    # cross the wire in metres, so nm -> m -> nm rounds each to ~1 ulp (1e-7 nm).
+    np.testing.assert_array_equal(counts, ref.trace.counts[0])
+    np.testing.assert_allclose(centres, ref.trace.stage_nm[0], rtol=0, atol=1e-6)
+    assert result.error_xy * 1e9 == pytest.approx(ref.metrics.error_xy_nm[0], rel=1e-9)
+    assert result.mean_counts_per_scan == pytest.approx(ref.metrics.mean_counts_per_scan[0])
+
+
+def test_same_seed_same_episode_in_two_graph_runs(graph, tmp_path):
+    _, counts_a, centres_a = run_lockstep(graph, seed=11, duration_s=0.5)
+    graph.close()
+    from conftest import Graph
+    second = Graph(tmp_path / "second")
+    (tmp_path / "second").mkdir(exist_ok=True)
+    try:
+        _, counts_b, centres_b = run_lockstep(second, seed=11, duration_s=0.5)
+    finally:
+        second.close()
+    np.testing.assert_array_equal(counts_a, counts_b)
+    np.testing.assert_array_equal(centres_a, centres_b)
+
+
+def scan_msg(index, counts, centre_m=(0.0, 0.0, 0.0), radius_m=1.2e-6, angles=None):
+    n = len(counts)
+    angles = list(2 * np.pi * np.arange(n) / n) if angles is None else angles
+    msg = PhotonScan(scan_index=index, centre=Point(x=centre_m[0], y=centre_m[1], z=centre_m[2]),
+                     radius=radius_m, angles=angles, counts=counts, dwell_time=0.5e-3 / n)
+    msg.header.stamp.sec = index
+    return msg
+
+
+def test_tracker_answers_scripted_scans_and_drops_malformed_ones(graph):
+    graph.listen(PointStamped, topics.STAGE_COMMAND, topics.LOOP_QOS)
+    graph.start("tracker")
+    pub = graph.node.create_publisher(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
+    graph.wait_for(lambda: pub.get_subscription_count() > 0, 20, "the tracker to subscribe")
+    rng = np.random.default_rng(5)
+    good = [scan_msg(i, rng.poisson(3.0, 15).tolist(), centre_m=(1e-7 * i, -2e-7, 3e-7))
+            for i in range(5)]
+    bad = [
+        scan_msg(100, [1, 2, 3], angles=[0.0, 1.0]),                  # length mismatch
+        scan_msg(101, [1, 2]),                                        # too few points
+        scan_msg(102, [1] * 15, centre_m=(math.nan, 0.0, 0.0)),       # NaN centre
+        scan_msg(103, [1] * 15, radius_m=0.0),                        # zero radius
+        scan_msg(104, [1] * 15, angles=[math.nan] * 15),              # NaN angles
+    ]
+    for msg in bad[:3] + good[:2] + bad[3:] + good[2:]:
+        pub.publish(msg)
+    graph.wait_for(lambda: len(graph.received(topics.STAGE_COMMAND)) >= len(good), 10,
+                   "commands for the good scans")
+    commands = graph.received(topics.STAGE_COMMAND)
+    assert [c.header.stamp.sec for c in commands] == [m.scan_index for m in good]
+    config = ControllerConfig()
+    for msg, cmd in zip(good, commands):
+        est = estimate(np.array(msg.counts), np.array(msg.angles))
+        expected = next_command_nm(point_to_nm(msg.centre), est, config)
+        np.testing.assert_allclose(point_to_nm(cmd.point), expected, rtol=1e-12, atol=1e-6)
+    assert graph.procs["tracker"].poll() is None, "tracker died on malformed input"
+    log = graph.log("tracker")
+    assert "dropping malformed photon scan 100: 2 angles for 3 counts" in log
+    assert "dropping malformed photon scan" in log
+
+
+def test_bad_parameters_are_refused(graph):
+    proc = graph.start("tracker", k1_nm_per_count=-1.0)
+    assert proc.wait(20) != 0
+    assert "k1_nm_per_count" in graph.log("tracker")
+    proc = graph.start("instrument", n_points=2)
+    assert proc.wait(20) != 0
+    assert "n_points" in graph.log("instrument")
+    proc = graph.start("instrument", clock_mode="sometimes")
+    assert proc.wait(20) != 0
+    assert "clock_mode = 'sometimes'" in graph.log("instrument")
+
+
+def test_runtime_parameter_change_is_validated(graph):
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    graph.start("tracker")
+    client = graph.node.create_client(SetParameters, "/tracker/set_parameters")
+    assert client.wait_for_service(timeout_sec=20)
+
+    def set_param(name, value):
+        req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+        future = client.call_async(req)
+        graph.wait_for(future.done, 10, "set_parameters")
+        return future.result().results[0]
+
+    refused = set_param("xy_error_sign", 0)
+    assert not refused.successful and "xy_error_sign = 0" in refused.reason
+    out_of_range = set_param("k3_nm_per_rad", -5.0)
+    assert not out_of_range.successful
+    assert set_param("k3_nm_per_rad", 80.0).successful
+
+
+def test_restarted_tracker_reacquires_and_episode_is_unchanged(graph):
+    graph.listen(EpisodeResult, topics.EPISODE_RESULT, topics.EVENTS_QOS)
+    graph.listen(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
+    for name in ("stage", "tracker", "supervisor"):
+        graph.start(name)
+    graph.start("instrument", seed=21, episode_duration_s=2.0, resend_timeout_s=0.2,
+                min_scan_subscribers=3)
+    graph.wait_for(lambda: len(graph.received(topics.PHOTON_SCAN)) > 500, 30, "500 scans")
+    graph.procs["tracker"].kill()
+    graph.procs["tracker"].wait()
+    stalled = len(graph.received(topics.PHOTON_SCAN))
+    graph.start("tracker")
+    graph.wait_for(lambda: graph.received(topics.EPISODE_RESULT), 60, "the episode result")
+    result = graph.received(topics.EPISODE_RESULT)[0]
+    assert stalled < 4000
+    assert not result.lost and result.tracking_time == pytest.approx(2.0)
+    # Lockstep stops the clock while the tracker is away; the tracker keeps no state, so
+    # the episode is the uninterrupted one.
+    ref = run_episodes(EpisodeConfig(duration_s=2.0), [21])
+    assert result.error_xy * 1e9 == pytest.approx(ref.metrics.error_xy_nm[0], rel=1e-9)
