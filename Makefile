@@ -27,7 +27,7 @@ SRC_FILES := $(shell find src -type f \
 	-not -path '*.egg-info/*' -not -name '*.pyc' -not -name '*~' \
 	-not -name '.*.swp' 2>/dev/null | LC_ALL=C sort)
 
-.PHONY: venv build test run clean distclean FORCE
+.PHONY: venv build test run run-reference clean distclean FORCE
 
 venv: $(VENV_STAMP)
 
@@ -57,10 +57,16 @@ $(BUILD_STAMP): $(VENV_STAMP) $(SRC_FILES) $(SRC_LIST) env.sh
 	@touch $@
 
 test: build
-	. ./env.sh && python -m pytest -q test src && ruff check $(RUFF_EXCLUDE) .
+	. ./env.sh && ruff check $(RUFF_EXCLUDE) . && python -m pytest -q test
 
+# The graph in lockstep: a 10 s episode at D = 1 um^2/s, then its summary.
 run: build
-	. ./env.sh && python -m dh_tracker_control.run_episode
+	. ./env.sh && install/dh_tracker_control/lib/dh_tracker_control/graph \
+	  --clock-mode lockstep --duration-s 10 --diffusion-um2-per-s 1
+
+# One process, no ROS graph: the reference runner.
+run-reference: build
+	. ./env.sh && python -m dh_tracker_control.run_episode --duration-s 10
 
 clean:
 	rm -rf build install log

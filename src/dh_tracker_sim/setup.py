@@ -1,6 +1,5 @@
 """ament_python package dh_tracker_sim."""
 
-from glob import glob
 
 from setuptools import find_packages, setup
 

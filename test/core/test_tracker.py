@@ -165,10 +165,10 @@ def test_paper_literal_reading_loses_the_particle_quickly():
 
 
 def test_bad_episode_config_is_refused():
-    with pytest.raises(ConfigError, match="gamma_nm = 0.0"):
+    with pytest.raises(ConfigError, match=r"gamma_nm = 0\.0"):
         EpisodeConfig(gamma_nm=0.0)
     with pytest.raises(ConfigError, match="z_error_sign = 0"):
         ControllerConfig(z_error_sign=0)
-    with pytest.raises(ConfigError, match="diffusion_um2_per_s = -1"):
+    with pytest.raises(ConfigError, match=r"diffusion_um2_per_s = -1"):
         MotionConfig(diffusion_um2_per_s=-1)
     assert math.isfinite(first_passage_time_s(700.0, 10.0))

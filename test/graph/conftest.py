@@ -53,7 +53,7 @@ class Graph:
         while self.context.ok():
             try:
                 self.executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001 - shutting down
+            except Exception:
                 return
 
     def listen(self, msg_type, topic: str, qos) -> None:

@@ -6,12 +6,13 @@ import math
 
 import numpy as np
 import pytest
+from geometry_msgs.msg import Point, PointStamped
+
 from dh_tracker_control.core import EpisodeConfig, estimate, next_command_nm, run_episodes
 from dh_tracker_control.core.tracker import ControllerConfig
 from dh_tracker_msgs.msg import EpisodeResult, PhotonScan
 from dh_tracker_sim import topics
 from dh_tracker_sim.conversions import point_to_nm
-from geometry_msgs.msg import Point, PointStamped
 
 DURATION_S = 1.0
 
@@ -94,7 +95,7 @@ def test_tracker_answers_scripted_scans_and_drops_malformed_ones(graph):
     commands = graph.received(topics.STAGE_COMMAND)
     assert [c.header.stamp.sec for c in commands] == [m.scan_index for m in good]
     config = ControllerConfig()
-    for msg, cmd in zip(good, commands):
+    for msg, cmd in zip(good, commands, strict=True):
         est = estimate(np.array(msg.counts), np.array(msg.angles))
         expected = next_command_nm(point_to_nm(msg.centre), est, config)
         np.testing.assert_allclose(point_to_nm(cmd.point), expected, rtol=1e-12, atol=1e-6)

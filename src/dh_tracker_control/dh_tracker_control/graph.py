@@ -25,7 +25,7 @@ import numpy as np
 from .graph_description import CLOCK_MODES, GRAPH, NodeSpec, params_files
 from .report import format_summary
 
-__all__ = ["GraphProcess", "node_command", "main"]
+__all__ = ["GraphProcess", "main", "node_command"]
 
 
 def executable_path(spec: NodeSpec) -> str:
@@ -114,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
                                          {"instrument": instrument})]
 
     import rclpy
+
     from dh_tracker_msgs.msg import EpisodeResult
     from dh_tracker_sim import topics
 
@@ -166,9 +167,9 @@ def main(argv: list[str] | None = None) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     for r in results:
+        d_um2 = r.diffusion_coefficient * 1e12
         print(format_summary(_summary(r), f"graph episode {r.episode_index} (seed {r.seed}, "
-                                          f"{r.duration:g} s, D = {r.diffusion_coefficient * 1e12:g}"
-                                          " um^2/s)"))
+                                          f"{r.duration:g} s, D = {d_um2:g} um^2/s)"))
     return code
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-__all__ = ["NodeSpec", "GRAPH", "CLOCK_MODES", "params_files", "config_dir"]
+__all__ = ["CLOCK_MODES", "GRAPH", "NodeSpec", "config_dir", "params_files"]
 
 CLOCK_MODES = ("lockstep", "realtime")
 

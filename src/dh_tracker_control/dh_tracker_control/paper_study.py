@@ -38,9 +38,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from dh_tracker_sim.core import MotionConfig, PsfConfig, ScanConfig
-from dh_tracker_sim.core.instrument import expected_scan_counts
-from dh_tracker_sim.core.physics import scan_angles_rad
 
 from dh_tracker_control.core import (
     ControllerConfig,
@@ -48,6 +45,9 @@ from dh_tracker_control.core import (
     estimate,
     run_episodes,
 )
+from dh_tracker_sim.core import MotionConfig, PsfConfig, ScanConfig
+from dh_tracker_sim.core.instrument import expected_scan_counts
+from dh_tracker_sim.core.physics import scan_angles_rad
 
 __all__ = [
     "GEOMETRIES",
@@ -116,7 +116,9 @@ DEFAULT_READING = Reading("swapped", 0.001, 1, -1)
 AS_PRINTED = Reading("literal", 0.1, 1, 1)
 
 
-def psf_scan(geometry: str, k_theta: float = 0.001, n_points: int = 15) -> tuple[PsfConfig, ScanConfig]:
+def psf_scan(geometry: str, k_theta: float = 0.001,
+             n_points: int = 15) -> tuple[PsfConfig, ScanConfig]:
+    """The paper's PSF and scan with ``geometry``'s lobe and scan radii."""
     lobe, scan = GEOMETRIES[geometry]
     psf = PsfConfig(peak_counts=PAPER["peak_counts"], lobe_radius_nm=lobe,
                     lobe_sigma_nm=PAPER["sigma_nm"], rotation_rad_per_nm=k_theta,
@@ -373,10 +375,12 @@ def _rank(row: dict) -> tuple:
 def run_study(quick: bool = False, log=print) -> dict:
     """Everything in docs/paper_study.md, as a JSON-serialisable dict."""
     if quick:
-        n_theta, grid_seeds, grid_dur, long_seeds, long_dur = 36, range(4), 1.0, range(100, 108), 3.0
+        n_theta, grid_seeds, grid_dur = 36, range(4), 1.0
+        long_seeds, long_dur = range(100, 108), 3.0
         fine_seeds, fine_dur = range(200, 204), 1.0
     else:
-        n_theta, grid_seeds, grid_dur, long_seeds, long_dur = 180, range(8), 3.0, range(100, 120), 30.0
+        n_theta, grid_seeds, grid_dur = 180, range(8), 3.0
+        long_seeds, long_dur = range(100, 120), 30.0
         fine_seeds, fine_dur = range(200, 208), 10.0
     t0 = time.perf_counter()
     out: dict = {"paper": PAPER, "quick": quick,
@@ -403,7 +407,8 @@ def run_study(quick: bool = False, log=print) -> dict:
     out["xy_equilibrium_offset"] = eq
     log("\nNoise-free xy fixed point |x_s - x_p| vs lobe angle (swapped, s_xy = +1)")
     for r in eq:
-        log(f"  n={r['n_points']:2d}: theta=0 {r['at_theta_0_nm']:6.1f} nm, mean {r['mean_nm']:6.1f}, "
+        log(f"  n={r['n_points']:2d}: theta=0 {r['at_theta_0_nm']:6.1f} nm, "
+            f"mean {r['mean_nm']:6.1f}, "
             f"max {r['max_nm']:6.1f} nm; by theta (deg): "
             + " ".join(f"{math.degrees(x['theta_rad']):.0f}:{x['offset_nm']:.0f}"
                        for x in r["samples"]))
@@ -437,7 +442,8 @@ def run_study(quick: bool = False, log=print) -> dict:
     for r in stair:
         log(f"  n={r['n_points']:2d} k_theta={r['k_theta_rad_per_nm']:<6g} levels={r['levels']:3d} "
             f"step={r['theta_step_rad']:.3f} rad  longest flat={r['longest_flat_nm']:6.0f} nm  "
-            f"flat at z=0: {r['flat_run_at_z0_nm']:5.0f} nm  theta_hat(0)={r['theta_hat_at_z0_rad']:+.3f}")
+            f"flat at z=0: {r['flat_run_at_z0_nm']:5.0f} nm  "
+            f"theta_hat(0)={r['theta_hat_at_z0_rad']:+.3f}")
 
     grid = []
     log(f"\nReadings grid: {len(grid_seeds)} seeds x {grid_dur:g} s (T = mean tracking time)")
@@ -482,7 +488,8 @@ def run_study(quick: bool = False, log=print) -> dict:
             unique.append(r)
     rep = PAPER["reported"]
     log(f"\nLong runs: {len(long_seeds)} seeds x {long_dur:g} s (paper: T = 30 s, "
-        f"E_xy = {rep['error_xy_nm']}, E_xyz = {rep['error_xyz_nm']}, ~{rep['kcps_per_lobe']:g} kcps/lobe)")
+        f"E_xy = {rep['error_xy_nm']}, E_xyz = {rep['error_xyz_nm']}, "
+        f"~{rep['kcps_per_lobe']:g} kcps/lobe)")
     log(f"{'reading':46} {'T s':>7} {'full':>5} {'E_xy':>6} {'E_xyz':>6} "
         f"{'MAE x/y/z':>14} {'C/scan':>6} {'kcps/lobe':>9} {'sig':>5} {'sd E_xyz':>8}")
     longs = []

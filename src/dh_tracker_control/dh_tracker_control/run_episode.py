@@ -11,6 +11,7 @@ import json
 import time
 
 import numpy as np
+
 from dh_tracker_sim.core import ConfigError, MotionConfig
 
 from .core.episode import EpisodeConfig, run_episodes
@@ -41,8 +42,9 @@ def main(argv: list[str] | None = None) -> int:
     summary["episodes"] = args.episodes
     summary["tau_s"] = float(first_passage_time_s(config.scan.scan_radius_nm,
                                                   config.motion.diffusion_um2_per_s))
-    print(format_summary(summary, f"reference runner: {args.episodes} episode(s) of "
-                                  f"{args.duration_s:g} s at D = {args.diffusion_um2_per_s:g} um^2/s"))
+    title = (f"reference runner: {args.episodes} episode(s) of {args.duration_s:g} s "
+             f"at D = {args.diffusion_um2_per_s:g} um^2/s")
+    print(format_summary(summary, title))
     print(f"  (simulated in {elapsed:.1f} s wall time)")
     if args.json:
         with open(args.json, "w") as f:

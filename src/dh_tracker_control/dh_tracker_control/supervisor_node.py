@@ -13,18 +13,19 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from geometry_msgs.msg import PointStamped
+from rclpy.node import Node
+from std_srvs.srv import Trigger
+
 from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult, PhotonScan
 from dh_tracker_sim import topics
 from dh_tracker_sim.conversions import point_to_nm, stamp_to_ns
 from dh_tracker_sim.core.validation import check_range
 from dh_tracker_sim.ros_params import Param, declare, run_node, validate_changes
-from geometry_msgs.msg import PointStamped
-from rclpy.node import Node
-from std_srvs.srv import Trigger
 
 from .core.metrics import MetricsAccumulator
 
-__all__ = ["Supervisor", "SUPERVISOR_PARAMS", "main"]
+__all__ = ["SUPERVISOR_PARAMS", "Supervisor", "main"]
 
 SUPERVISOR_PARAMS = (
     Param("gamma_nm", 500.0, "loss threshold on the 3D distance |x_s - x_p|, nm", 1e-3, 1e9),

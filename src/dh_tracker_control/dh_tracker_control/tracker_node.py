@@ -16,16 +16,17 @@ import math
 from typing import Any
 
 import numpy as np
+from geometry_msgs.msg import PointStamped
+from rclpy.node import Node
+
 from dh_tracker_msgs.msg import PhotonScan, TrackerEstimate
 from dh_tracker_sim import topics
 from dh_tracker_sim.conversions import nm_to_point, point_to_nm
 from dh_tracker_sim.ros_params import Param, declare, run_node, validate_changes
-from geometry_msgs.msg import PointStamped
-from rclpy.node import Node
 
 from .core.tracker import ControllerConfig, estimate, next_command_nm
 
-__all__ = ["Tracker", "TRACKER_PARAMS", "scan_problem", "main"]
+__all__ = ["TRACKER_PARAMS", "Tracker", "main", "scan_problem"]
 
 TRACKER_PARAMS = (
     Param("k1_nm_per_count", 2.0, "gain on e_x, nm per count", 0.0, 1e4),

@@ -6,7 +6,7 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point
 
-__all__ = ["point_to_nm", "nm_to_point", "stamp_to_ns", "ns_to_stamp"]
+__all__ = ["nm_to_point", "ns_to_stamp", "point_to_nm", "stamp_to_ns"]
 
 _NM_PER_M = 1e9
 

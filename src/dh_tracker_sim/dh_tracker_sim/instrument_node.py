@@ -15,12 +15,13 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from dh_tracker_msgs.msg import EpisodeEvent, PhotonScan
 from geometry_msgs.msg import PointStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_srvs.srv import Trigger
+
+from dh_tracker_msgs.msg import EpisodeEvent, PhotonScan
 
 from . import topics
 from .conversions import nm_to_point, ns_to_stamp, point_to_nm, stamp_to_ns
@@ -30,7 +31,7 @@ from .core.physics import brownian_trajectory_nm, scan_angles_rad
 from .core.validation import check_range
 from .ros_params import M_PER_NM, Param, declare, run_node, validate_changes
 
-__all__ = ["Instrument", "INSTRUMENT_PARAMS", "main"]
+__all__ = ["INSTRUMENT_PARAMS", "Instrument", "main"]
 
 INSTRUMENT_PARAMS = (
     Param("seed", 0, "seed of episode 0's random streams; episode i uses seed + i", 0, 2**62),
@@ -171,11 +172,13 @@ class Instrument(Node):
         msg.header.frame_id = str(self._values["frame_id"])
         self._event_pub.publish(msg)
 
-    def _on_end_request(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+    def _on_end_request(self, request: Trigger.Request,
+                        response: Trigger.Response) -> Trigger.Response:
         if not self._running:
             response.success, response.message = False, "no episode is running"
             return response
-        response.success, response.message = True, f"ended episode {self._episode} at scan {self._k}"
+        response.success = True
+        response.message = f"ended episode {self._episode} at scan {self._k}"
         self._end_episode()
         return response
 

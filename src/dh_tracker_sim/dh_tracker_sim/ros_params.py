@@ -24,7 +24,7 @@ from rclpy.parameter import Parameter
 
 from .core.validation import ConfigError
 
-__all__ = ["Param", "declare", "validate_changes", "run_node", "M_PER_NM"]
+__all__ = ["M_PER_NM", "Param", "declare", "run_node", "validate_changes"]
 
 #: metres per nanometre: parameters are in nm, the wire in m (REP 103)
 M_PER_NM = 1e-9

@@ -24,7 +24,7 @@ from .core.config import StageConfig
 from .core.physics import stage_step_nm
 from .ros_params import Param, declare, run_node, validate_changes
 
-__all__ = ["Stage", "STAGE_PARAMS", "main"]
+__all__ = ["STAGE_PARAMS", "Stage", "main"]
 
 STAGE_PARAMS = (
     Param("bandwidth_xy_hz", 0.0, "galvo -3 dB bandwidth, Hz (0: ideal, no lag)", 0.0, 1e7),

@@ -5,9 +5,9 @@
 | photon_scan            | dh_tracker_msgs/PhotonScan    | instrument -> tracker          | LOOP |
 | stage/command          | geometry_msgs/PointStamped    | tracker -> stage               | LOOP |
 | stage/state            | geometry_msgs/PointStamped    | stage -> instrument, tracker   | STATE |
-| tracker/estimate       | dh_tracker_msgs/TrackerEstimate | tracker -> (bags, plots)     | LOOP |
-| particle/ground_truth  | geometry_msgs/PointStamped    | instrument (sim only) -> supervisor | LOOP |
-| episode/event          | dh_tracker_msgs/EpisodeEvent  | instrument (sim only) -> supervisor | EVENTS |
+| tracker/estimate       | dh_tracker_msgs/TrackerEstimate | tracker -> (bags, plots)  | LOOP |
+| particle/ground_truth  | geometry_msgs/PointStamped    | instrument (sim) -> supervisor | LOOP |
+| episode/event          | dh_tracker_msgs/EpisodeEvent  | instrument (sim) -> supervisor | EVENTS |
 | episode/result         | dh_tracker_msgs/EpisodeResult | supervisor -> (launcher, bags) | EVENTS |
 
 LOOP: reliable, keep last 100, volatile. Lockstep needs every message (a lost scan would
@@ -24,9 +24,17 @@ from __future__ import annotations
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 __all__ = [
-    "PHOTON_SCAN", "STAGE_COMMAND", "STAGE_STATE", "TRACKER_ESTIMATE", "GROUND_TRUTH",
-    "EPISODE_EVENT", "EPISODE_RESULT", "END_EPISODE_SERVICE",
-    "LOOP_QOS", "STATE_QOS", "EVENTS_QOS",
+    "END_EPISODE_SERVICE",
+    "EPISODE_EVENT",
+    "EPISODE_RESULT",
+    "EVENTS_QOS",
+    "GROUND_TRUTH",
+    "LOOP_QOS",
+    "PHOTON_SCAN",
+    "STAGE_COMMAND",
+    "STAGE_STATE",
+    "STATE_QOS",
+    "TRACKER_ESTIMATE",
 ]
 
 PHOTON_SCAN = "photon_scan"

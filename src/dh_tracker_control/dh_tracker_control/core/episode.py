@@ -28,7 +28,7 @@ from dh_tracker_sim.core.validation import check_range
 from .metrics import EpisodeMetrics, MetricsAccumulator
 from .tracker import ControllerConfig, estimate, next_command_nm
 
-__all__ = ["EpisodeConfig", "EpisodeTrace", "EpisodeBatch", "run_episodes", "n_scans"]
+__all__ = ["EpisodeBatch", "EpisodeConfig", "EpisodeTrace", "n_scans", "run_episodes"]
 
 
 @dataclass(frozen=True)

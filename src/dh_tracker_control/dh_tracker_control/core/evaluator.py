@@ -50,9 +50,10 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
 from dh_tracker_sim.core.physics import brownian_trajectory_nm, stage_step_nm
 from dh_tracker_sim.core.rng import Stream, uniform
-from numpy.typing import ArrayLike, NDArray
 
 from .episode import EpisodeConfig, n_scans
 from .metrics import EpisodeMetrics, MetricsAccumulator

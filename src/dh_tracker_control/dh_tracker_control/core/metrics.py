@@ -87,7 +87,8 @@ class MetricsAccumulator:
         self._sum_counts += np.where(w, np.asarray(total_counts, dtype=float), 0.0)
         return self.alive
 
-    def result(self, period_s: float, n_points: ArrayLike, background_counts: ArrayLike) -> EpisodeMetrics:
+    def result(self, period_s: float, n_points: ArrayLike,
+               background_counts: ArrayLike) -> EpisodeMetrics:
         """Metrics of the episodes so far."""
         n = np.maximum(self.tracked, 1)
         empty = self.tracked == 0

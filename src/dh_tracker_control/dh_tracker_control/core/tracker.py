@@ -90,7 +90,8 @@ def _half_signs(angles: Array) -> tuple[Array, Array]:
             np.where(np.abs(sin) < tol, 0.0, np.sign(sin)))
 
 
-def estimate(counts: ArrayLike, angles_rad: ArrayLike, min_peak_separation_rad: float = math.pi / 4) -> Estimate:
+def estimate(counts: ArrayLike, angles_rad: ArrayLike,
+             min_peak_separation_rad: float = math.pi / 4) -> Estimate:
     """Error signals from one scan's counts.
 
     Args:

@@ -11,10 +11,10 @@ from .config import (
 from .validation import ConfigError
 
 __all__ = [
-    "ConfigError",
     "DEFAULT_ROTATION_RAD_PER_NM",
-    "MotionConfig",
     "PAPER_ROTATION_RAD_PER_NM",
+    "ConfigError",
+    "MotionConfig",
     "PsfConfig",
     "ScanConfig",
     "StageConfig",

@@ -13,11 +13,11 @@ from dataclasses import dataclass
 from .validation import check_int_range, check_range
 
 __all__ = [
-    "PAPER_ROTATION_RAD_PER_NM",
     "DEFAULT_ROTATION_RAD_PER_NM",
+    "PAPER_ROTATION_RAD_PER_NM",
+    "MotionConfig",
     "PsfConfig",
     "ScanConfig",
-    "MotionConfig",
     "StageConfig",
 ]
 

@@ -14,15 +14,15 @@ from .rng import Stream, standard_normal, uniform
 
 __all__ = [
     "brownian_trajectory_nm",
-    "step_std_nm",
-    "scan_angles_rad",
-    "scan_points_nm",
+    "dh_intensity",
+    "draw_counts",
     "lobe_angle_rad",
     "lobe_centres_nm",
-    "dh_intensity",
     "poisson_inverse",
-    "draw_counts",
+    "scan_angles_rad",
+    "scan_points_nm",
     "stage_step_nm",
+    "step_std_nm",
 ]
 
 Array = NDArray[np.float64]
@@ -83,14 +83,16 @@ def scan_points_nm(centre_xy_nm: ArrayLike, angles_rad: ArrayLike, radius_nm: Ar
     return np.stack([x, y], axis=-1)
 
 
-def lobe_angle_rad(particle_z_nm: ArrayLike, focus_z_nm: ArrayLike, rotation_rad_per_nm: ArrayLike) -> Array:
+def lobe_angle_rad(particle_z_nm: ArrayLike, focus_z_nm: ArrayLike,
+                   rotation_rad_per_nm: ArrayLike) -> Array:
     """Eq. (4): theta = -k_theta (z_p - z_focus), rad. The axial offset is measured from the
     focal plane, which moves with the piezo."""
     offset = np.asarray(particle_z_nm, dtype=float) - np.asarray(focus_z_nm, dtype=float)
     return -np.asarray(rotation_rad_per_nm, dtype=float) * offset
 
 
-def lobe_centres_nm(particle_nm: ArrayLike, theta_rad: ArrayLike, lobe_radius_nm: ArrayLike) -> Array:
+def lobe_centres_nm(particle_nm: ArrayLike, theta_rad: ArrayLike,
+                    lobe_radius_nm: ArrayLike) -> Array:
     """Eq. (3): lobe centres x_{1,2} = x_p(xy) +/- R (cos theta, sin theta).
 
     Returns:

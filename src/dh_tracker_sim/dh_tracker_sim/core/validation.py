@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["ConfigError", "check_range", "check_int_range"]
+__all__ = ["ConfigError", "check_int_range", "check_range"]
 
 
 class ConfigError(ValueError):
