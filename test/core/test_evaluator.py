@@ -100,7 +100,8 @@ def test_stops_early_when_every_row_is_lost():
     theta = np.array([[22.565, 1200.0, 15, 971.9, 62.19]])
     ev = evaluate_batch(theta, literal, np.arange(4), geometry_reading="literal")
     assert ev.metrics.lost.all()
-    assert ev.scans_run == ev.metrics.tracked_scans.max() < n_scans_of(literal)
+    # The loop ends at the scan where the last row is lost.
+    assert ev.scans_run == ev.metrics.tracked_scans.max() + 1 < n_scans_of(literal)
     ref = run_episodes(theta_to_config(theta[0], literal, "literal"), np.arange(4)).metrics
     _fields_equal(ev.metrics, ref, slice(None))
 
@@ -202,9 +203,11 @@ def test_poisson_samplers_equal_the_reference(backend):
     lam = np.concatenate([rng.uniform(0.0, 3.0, 4000), rng.uniform(0.0, 250.0, 1000),
                           np.zeros(98), [1e-300, 650.0]])
     u = rng.random(lam.size)
-    u[:5] = 1.0 - 2.0**-54
+    u[:5] = 1.0 - 2.0**-53    # the CDF may saturate below these: the cap decides
     u[5:10] = 2.0**-54
-    want = poisson_inverse(lam, u)
-    np.testing.assert_array_equal(poisson_inverse_compact(lam, u), want)
-    got = poisson_inverse_fast(lam.reshape(-1, 6)[:700], u.reshape(-1, 6)[:700], backend)
-    np.testing.assert_array_equal(got, want.reshape(-1, 6)[:700])
+    # Large arrays take the reference's loop, small ones its table of CDF terms.
+    for sl in (slice(None), slice(0, 600), slice(4000, 4900)):
+        want = poisson_inverse(lam[sl], u[sl])
+        np.testing.assert_array_equal(poisson_inverse_compact(lam[sl], u[sl]), want)
+        got = poisson_inverse_fast(lam[sl].reshape(-1, 3), u[sl].reshape(-1, 3), backend)
+        np.testing.assert_array_equal(got, want.reshape(-1, 3))

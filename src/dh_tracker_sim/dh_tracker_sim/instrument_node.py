@@ -53,9 +53,9 @@ INSTRUMENT_PARAMS = (
     Param("episodes", 1, "episodes to run before stopping (0: run forever)", 0, 2**31),
     Param("shutdown_when_done", True, "exit the process after the last episode"),
     Param("wait_for_graph", True,
-          "lockstep: start only once min_scan_subscribers subscribe and a stage publishes"),
+          "start only once min_scan_subscribers subscribe and a stage publishes"),
     Param("min_scan_subscribers", 2,
-          "lockstep: photon_scan subscribers to wait for (tracker and supervisor)", 0, 1000),
+          "photon_scan subscribers to wait for (tracker and supervisor)", 0, 1000),
     Param("resend_timeout_s", 0.5,
           "lockstep: re-publish the pending scan if no stage state answers within this time, s",
           1e-3, 60.0),
@@ -114,7 +114,6 @@ class Instrument(Node):
         else:
             self._timer = self.create_timer(self._scan.period_s, self._realtime_tick,
                                             clock=self._steady)
-            self._start_episode()
         self.get_logger().info(
             f"instrument ready: {values['clock_mode']}, D={self._motion.diffusion_um2_per_s} "
             f"um^2/s, {self._scan.n_points} points at {self._scan.rate_hz:g} Hz, "
@@ -154,7 +153,9 @@ class Instrument(Node):
     def _end_episode(self) -> None:
         self._running = False
         self._publish_event(EpisodeEvent.EVENT_END)
-        self.get_logger().info(f"episode {self._episode} ended after {self._k} scans")
+        fresh = (f", {self.fresh_scans} of {max(self._k - 1, 0)} scans on the state answering "
+                 "the previous scan" if not self._lockstep else "")
+        self.get_logger().info(f"episode {self._episode} ended after {self._k} scans{fresh}")
         episodes = int(self._values["episodes"])
         if episodes and self._episode + 1 >= episodes:
             self.done = True
@@ -246,8 +247,12 @@ class Instrument(Node):
                 and self.count_publishers(topics.STAGE_STATE) > 0)
 
     def _realtime_tick(self) -> None:
+        if self._episode < 0 and not self.done and self._graph_ready():
+            self._start_episode()
         if not self._running:
             return
+        if self._k == 0:
+            self.fresh_scans = 0
         if self._k > 0 and self._state_stamp_ns == self._last_stamp_ns:
             self.fresh_scans += 1
         self._publish_scan()

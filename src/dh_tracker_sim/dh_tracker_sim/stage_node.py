@@ -4,9 +4,13 @@ Subscribes ``stage/command`` and publishes ``stage/state`` (both geometry_msgs/P
 m). The state's stamp is the stamp of the command it realises, so the instrument can tell
 which scan a state answers.
 
-* ``lockstep``: each command is applied at once (one model step) and answered by a state.
-* ``realtime``: a timer at ``rate_hz`` steps the model towards the latest command and
-  publishes the state; without new commands the stage holds (or settles at) its target.
+Each command is applied at once (one model step) and answered by a state, so the state
+answering scan k reaches the instrument before it measures scan k+1.
+
+* ``lockstep``: nothing else happens; time stands still between commands.
+* ``realtime``: in addition, a timer at ``rate_hz`` keeps stepping the model and
+  publishing the state in every period without a command, so the stage holds (or, with a
+  lag, settles at) its target when commands stop.
 """
 
 from __future__ import annotations
@@ -93,13 +97,18 @@ class Stage(Node):
             return
         self._target_nm = target
         self._stamp = msg.header.stamp
-        if self._lockstep:
-            self._step()
-            self._publish()
-
-    def _tick(self) -> None:
+        self._commanded = True
         self._step()
         self._publish()
+
+    def _tick(self) -> None:
+        if self._commanded:
+            self._commanded = False   # a command was answered in this period already
+            return
+        self._step()
+        self._publish()
+
+    _commanded = False
 
 
 def main(args: list[str] | None = None) -> None:

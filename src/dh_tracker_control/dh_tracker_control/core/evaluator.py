@@ -285,19 +285,25 @@ def masked_scan_rates(
 
 
 def _poisson_limit(lam: Array) -> int:
-    lam_max = float(np.max(lam, initial=0.0))
-    return int(lam_max + 40.0 * np.sqrt(lam_max) + 40.0)
+    """The reference's cap on the number of CDF terms, from the largest rate."""
+    peak = float(np.max(lam, initial=0.0))
+    return int(peak + 12.0 * np.sqrt(peak) + 20.0)
 
 
 def poisson_inverse_compact(rate: ArrayLike, u: ArrayLike) -> NDArray[np.int64]:
     """Poisson(rate) by inverse transform, iterating on the undecided elements only.
 
-    The recursion of :func:`~dh_tracker_sim.core.physics.poisson_inverse`
-    (p_0 = exp(-rate), p_j = p_{j-1} rate / j, cdf_j = cdf_{j-1} + p_j, k = the first j
-    with u <= cdf_j), so every element gets the same value bit for bit; the arrays are
-    compacted whenever fewer than half of their elements are undecided. The iteration cap
-    (a guard against rounding keeping cdf < u, probability ~1e-16 per draw) is computed, as
-    in the reference, from the largest rate of the array passed.
+    The arithmetic of :func:`~dh_tracker_sim.core.physics.poisson_inverse`: p_0 =
+    exp(-rate), p_j = p_{j-1} * (rate / j), cdf_j = cdf_{j-1} + p_j summed in order, and
+    k = the first j with u <= cdf_j, at most the cap L = int(peak + 12 sqrt(peak) + 20) of
+    the largest rate passed. Every element gets the reference's value bit for bit; the
+    arrays are compacted whenever fewer than half of their elements are undecided, so the
+    work is about sum(k + 1) instead of size * max(k).
+
+    The one case where a sampler's result depends on the batch is the cap: it is reached
+    only when rounding keeps the CDF below u (u within ~1e-16 of 1, probability ~1e-16 per
+    draw), and then k = L depends on the largest rate of the array passed, here as in the
+    reference, whose batches differ from the evaluator's.
 
     Args:
         rate: Poisson means, any shape, each below ~700.
@@ -324,7 +330,7 @@ def poisson_inverse_compact(rate: ArrayLike, u: ArrayLike) -> NDArray[np.int64]:
     # decided at iteration j has k_a = j - 1 and k = j.
     while active and j < limit:
         j += 1
-        p_a = p_a * lam_a / j
+        p_a = p_a * (lam_a / j)
         cdf_a = cdf_a + p_a
         still = u_a > cdf_a
         k_a += still
@@ -334,9 +340,9 @@ def poisson_inverse_compact(rate: ArrayLike, u: ArrayLike) -> NDArray[np.int64]:
             k[idx[done]] = k_a[done] + 1
             idx, lam_a, u_a = idx[still], lam_a[still], u_a[still]
             p_a, cdf_a, k_a = p_a[still], cdf_a[still], k_a[still]
-    # Elements left: decided since the last compaction (k_a + 1) or, at the cap, undecided
-    # (k = j, as the reference counts them).
-    k[idx] = k_a + (u_a <= cdf_a)
+    # Left: elements decided since the last compaction (k_a + 1) and, at the cap, the
+    # undecided ones (k_a = L).
+    k[idx] = np.minimum(k_a + (u_a <= cdf_a), limit)
     return k.reshape(shape)
 
 
@@ -363,7 +369,7 @@ def _numba_kernel():   # pragma: no cover - compiled lazily, only with numba ins
                 k = 0
                 while ui > cdf and k < limit:
                     k += 1
-                    p = p * rate / k      # float64 / float64(k), as numpy's p * lam / j
+                    p = p * (rate / k)    # rate / float64(k), as numpy's p * (lam / j)
                     cdf = cdf + p
                 out[i] = k
         _NUMBA_KERNEL = kernel
@@ -442,13 +448,13 @@ def _validate_theta(theta: ArrayLike) -> Array:
                          f"columns {THETA_NAMES}")
     if not np.all(np.isfinite(array)):
         p, d = np.argwhere(~np.isfinite(array))[0]
-        raise ValueError(f"theta[{p}, {d}] ({THETA_NAMES[d]}) = {array[p, d]!r} is not "
+        raise ValueError(f"theta[{p}, {d}] ({THETA_NAMES[d]}) = {float(array[p, d])!r} is not "
                          "finite; expected a finite value")
     n = array[:, 2]
     if not np.all(n == np.round(n)):
         p = int(np.flatnonzero(n != np.round(n))[0])
-        raise ValueError(f"theta[{p}, 2] (n_points) = {n[p]!r} is not an integer; expected an "
-                         "integral value (round it before evaluating)")
+        raise ValueError(f"theta[{p}, 2] (n_points) = {float(n[p])!r} is not an integer; "
+                         "expected an integral value (round it before evaluating)")
     return array
 
 
