@@ -88,7 +88,7 @@ def _check_bounds(bounds: Any) -> tuple[Array, Array]:
     if array.ndim != 2 or array.shape[1] != 2 or array.shape[0] < 1:
         raise ValueError(f"bounds has shape {array.shape}; expected a sequence of (low, high) "
                          "pairs, shape (D, 2) with D >= 1")
-    for i, (low, high) in enumerate(array):
+    for i, (low, high) in enumerate(array.tolist()):
         if not (math.isfinite(low) and math.isfinite(high)):
             raise ValueError(f"bounds[{i}] = ({low!r}, {high!r}) is not finite; expected "
                              "finite low < high")
@@ -108,10 +108,10 @@ def _check_integrality(integrality: Any, low: Array, high: Array) -> NDArray[np.
         raise ValueError(f"integrality has shape {mask.shape}; expected ({dim},), one flag per "
                          "dimension of bounds")
     mask = mask.astype(bool)
-    for i in np.flatnonzero(mask):
+    for i in np.flatnonzero(mask).tolist():
         if math.ceil(low[i]) > math.floor(high[i]):
-            raise ValueError(f"bounds[{i}] = ({low[i]!r}, {high[i]!r}) holds no integer; "
-                             "expected at least one integer for an integer dimension")
+            raise ValueError(f"bounds[{i}] = ({float(low[i])!r}, {float(high[i])!r}) holds no "
+                             "integer; expected at least one for an integer dimension")
     return mask
 
 
