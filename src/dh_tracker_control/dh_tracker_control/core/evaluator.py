@@ -38,9 +38,11 @@ How one scan k runs for the live rows (the rows not yet lost):
    from eq. (8) with per-row gains, the stage from
    :func:`~dh_tracker_sim.core.physics.stage_step_nm` and the metrics from
    :class:`~dh_tracker_control.core.metrics.MetricsAccumulator`.
+4. Rows that became lost are dropped from the live set; the loop ends when none is live.
 
 Each re-implemented piece is tested equal, bit for bit, to the core function it replaces.
-4. Rows that became lost are dropped from the live set; the loop ends when none is live.
+The only possible difference from ``run_episodes`` is the Poisson sampler's iteration cap
+(see :func:`poisson_inverse_compact`), reached with probability ~1e-16 per draw.
 """
 
 from __future__ import annotations
@@ -526,8 +528,8 @@ def evaluate_batch(
     theta = _validate_theta(theta)
     configs = [theta_to_config(row, base, geometry_reading) for row in theta]   # validates
     seeds = np.atleast_1d(np.asarray(seeds))
-    if seeds.ndim != 1:
-        raise ValueError(f"seeds has shape {seeds.shape}; expected (E,)")
+    if seeds.ndim != 1 or seeds.size == 0:
+        raise ValueError(f"seeds has shape {seeds.shape}; expected (E,) with E >= 1")
     seeds = seeds.astype(np.uint64)
     poisson_inverse_fast(np.zeros(1), np.full(1, 0.5), backend)   # checks the backend early
     n_par, n_ep = theta.shape[0], seeds.size

@@ -18,6 +18,7 @@ lambda; :class:`TuneConfig` documents the defaults chosen here.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -339,6 +340,7 @@ def minimize_pso(
     x0: ArrayLike | None = None,
     checkpoint: str | os.PathLike[str] | None = None,
     resume: bool = True,
+    checkpoint_key: str | None = None,
 ) -> PsoResult:
     """Minimise ``func`` over a box with global-best Particle Swarm Optimization.
 
@@ -370,7 +372,11 @@ def minimize_pso(
         checkpoint: file to write the full state to (JSON, atomically) after every
             iteration.
         resume: with an existing ``checkpoint`` of the same problem, continue from it; the
-            result is identical to an uninterrupted run.
+            result is identical to an uninterrupted run. ``rng`` and ``x0`` are then
+            ignored (the generator's state comes from the checkpoint); ``max_iter`` may
+            differ (a run can be extended).
+        checkpoint_key: identifies the objective (which the checkpoint cannot check
+            itself); a checkpoint written with another key is refused.
 
     Returns:
         :class:`PsoResult`.
@@ -399,7 +405,7 @@ def minimize_pso(
         "low": low.tolist(), "high": high.tolist(), "integrality": integ.tolist(),
         "swarm_size": swarm_size, "inertia": inertia, "cognitive": cognitive,
         "social": social, "max_velocity": max_velocity, "initial_velocity": initial_velocity,
-        "velocity_tol": velocity_tol,
+        "velocity_tol": velocity_tol, "checkpoint_key": checkpoint_key,
     }
     path = Path(checkpoint) if checkpoint is not None else None
 
@@ -879,6 +885,9 @@ def tune(
     base_theta = np.clip(config_to_theta(base, cfg.geometry_reading), low, high)
     t_val = cfg.validation_time_s(base.motion.diffusion_um2_per_s)
     ckpt_dir = Path(checkpoint_dir) if checkpoint_dir is not None else None
+    # The objective is fixed by the base configuration and the settings: their repr (all
+    # frozen dataclasses of numbers and strings) identifies a checkpoint's problem.
+    key = hashlib.sha256(repr((base, cfg)).encode()).hexdigest()[:16]
     attempts: list[TuneAttempt] = []
     for attempt in range(cfg.max_restarts + 1):
         pso_callback = None if callback is None else (lambda info, a=attempt: callback(a, info))
@@ -889,7 +898,7 @@ def tune(
             social=cfg.social, max_velocity=cfg.max_velocity, velocity_tol=cfg.velocity_tol,
             x0=base_theta if cfg.seed_swarm_with_base and attempt == 0 else None,
             checkpoint=None if ckpt_dir is None else ckpt_dir / f"pso_attempt{attempt}.json",
-            resume=resume)
+            resume=resume, checkpoint_key=f"{key}/attempt{attempt}")
         theta, j = pso.x.copy(), -pso.fun
         refined = None
         if cfg.refine:

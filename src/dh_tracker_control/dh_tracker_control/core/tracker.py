@@ -103,7 +103,9 @@ def estimate(counts: ArrayLike, angles_rad: ArrayLike,
     Returns:
         :class:`Estimate`; ``theta_hat`` is 0 for a scan without photons.
     """
-    counts = np.asarray(counts).astype(np.int64, copy=False)   # uint32 off the wire, too
+    counts = np.asarray(counts)
+    if counts.dtype.kind == "u":            # uint32 off the wire: keep -1 below usable
+        counts = counts.astype(np.int64)
     angles = np.broadcast_to(np.asarray(angles_rad, dtype=float), counts.shape)
     sx, sy = _half_signs(angles)
     e_x = np.sum(sx * counts, axis=-1)
