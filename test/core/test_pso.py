@@ -1,5 +1,6 @@
 """Particle swarm optimisation, local refinement and the robust tuning loop (Algorithm 1)."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -81,7 +82,7 @@ def test_same_seed_same_run_and_no_global_random_state():
     assert a.nit == 20 and not a.success and "Maximum number of iterations" in a.message
 
 
-class Interrupt(Exception):
+class InterruptError(Exception):
     pass
 
 
@@ -98,9 +99,9 @@ def test_checkpoint_resume_gives_the_identical_result(tmp_path):
 
     def stop_after_3(info):
         if info.nit == 3:
-            raise Interrupt
+            raise InterruptError
 
-    with pytest.raises(Interrupt):
+    with pytest.raises(InterruptError):
         minimize_pso(func, bounds, rng=7, callback=stop_after_3, checkpoint=path, **kwargs)
     saved = json.loads(path.read_text())
     assert saved["nit"] == 3 and len(saved["history"]) == 3
@@ -116,6 +117,8 @@ def test_checkpoint_resume_gives_the_identical_result(tmp_path):
     np.testing.assert_array_equal(again.x, full.x)
     with pytest.raises(ValueError, match="swarm_size = 12 there, 13 here"):
         minimize_pso(func, bounds, checkpoint=path, **{**kwargs, "swarm_size": 13})
+    with pytest.raises(ValueError, match="checkpoint_key = None there, 'other' here"):
+        minimize_pso(func, bounds, checkpoint=path, checkpoint_key="other", **kwargs)
     fresh = minimize_pso(func, bounds, rng=8, checkpoint=path, resume=False, **kwargs)
     assert fresh.resumed_at == 0
 
@@ -187,7 +190,7 @@ def test_tune_config_validation():
     assert TuneConfig().validation_time_s(7.0) == 9.0
     assert TuneConfig().validation_time_s(8.0) == 1.0
     assert TuneConfig(t_val_s=2.5).validation_time_s(8.0) == 2.5
-    with pytest.raises(ConfigError, match="rho_star = 1.5 is out of range"):
+    with pytest.raises(ConfigError, match=r"rho_star = 1\.5 is out of range"):
         TuneConfig(rho_star=1.5)
     with pytest.raises(ConfigError, match="overlap the training seeds"):
         TuneConfig(val_seed_start=10)
@@ -221,3 +224,6 @@ def test_tiny_tuning_run_improves_j(tmp_path):
     again = tune(base, cfg, checkpoint_dir=tmp_path)
     np.testing.assert_array_equal(again.theta, res.theta)
     assert again.j == res.j and again.rho == res.rho
+    # Checkpoints of another objective are refused.
+    with pytest.raises(ValueError, match="checkpoint_key"):
+        tune(base, dataclasses.replace(cfg, alpha=0.02), checkpoint_dir=tmp_path)

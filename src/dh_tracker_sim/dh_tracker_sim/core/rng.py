@@ -7,7 +7,7 @@ same value for the same (seed, stream, step, index) no matter in which order, in
 process or in which batch they ask for it. This also gives the tuner common random numbers.
 
 The mixer is SplitMix64's finaliser applied to a chained combination of the coordinates;
-uniforms carry 53 random bits and lie strictly inside (0, 1).
+uniforms carry 52 random bits and lie strictly inside (0, 1).
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ __all__ = ["Stream", "standard_normal", "uniform"]
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
 _M2 = np.uint64(0x94D049BB133111EB)
-_S30, _S27, _S31, _S11 = (np.uint64(s) for s in (30, 27, 31, 11))
-_TWO_TO_MINUS_53 = 2.0**-53
+_S30, _S27, _S31, _S12 = (np.uint64(s) for s in (30, 27, 31, 12))
+_TWO_TO_MINUS_52 = 2.0**-52
 
 
 class Stream:
@@ -93,7 +93,8 @@ def uniform(seed: ArrayLike, stream: int, step: ArrayLike, index: ArrayLike) -> 
             h = _mix(h ^ _as_u64(stream))
             h = _mix(h ^ _as_u64(step))
             h = _mix(h ^ _as_u64(index))
-    return ((h >> _S11).astype(np.float64) + 0.5) * _TWO_TO_MINUS_53
+    # (i + 0.5) / 2^52 for the top 52 bits i: exact in float64, strictly inside (0, 1).
+    return ((h >> _S12).astype(np.float64) + 0.5) * _TWO_TO_MINUS_52
 
 
 def standard_normal(seed: ArrayLike, step: ArrayLike, index: ArrayLike) -> NDArray[np.float64]:
