@@ -78,6 +78,26 @@ class EpisodeBatch:
     trace: EpisodeTrace | None
 
 
+def episode_trajectories_nm(config: EpisodeConfig, seeds: NDArray[np.uint64],
+                            trajectories_nm: ArrayLike | None = None) -> NDArray[np.float64]:
+    """The particle trajectories of a batch: the seeds' own Brownian motion, or the recorded
+    ``trajectories_nm`` (checked to have shape ``(B, >= K, 3)``).
+
+    Raises:
+        ValueError: naming the shape found and the shape expected.
+    """
+    steps = n_scans(config)
+    if trajectories_nm is None:
+        return brownian_trajectory_nm(seeds, steps, config.motion.diffusion_um2_per_s,
+                                      config.scan.period_s)
+    particle = np.asarray(trajectories_nm, dtype=float)
+    if particle.ndim != 3 or particle.shape[0] != seeds.size or particle.shape[1] < steps \
+            or particle.shape[2] != 3:
+        raise ValueError(f"trajectories_nm has shape {particle.shape}; expected "
+                         f"({seeds.size}, >= {steps}, 3)")
+    return particle
+
+
 def run_episodes(
     config: EpisodeConfig,
     seeds: ArrayLike,
@@ -104,14 +124,7 @@ def run_episodes(
     batch = seeds.size
     steps = n_scans(config)
     period = config.scan.period_s
-    if trajectories_nm is None:
-        particle = brownian_trajectory_nm(seeds, steps, config.motion.diffusion_um2_per_s, period)
-    else:
-        particle = np.asarray(trajectories_nm, dtype=float)
-        if particle.ndim != 3 or particle.shape[0] != batch or particle.shape[1] < steps \
-                or particle.shape[2] != 3:
-            raise ValueError(f"trajectories_nm has shape {particle.shape}; expected "
-                             f"({batch}, >= {steps}, 3)")
+    particle = episode_trajectories_nm(config, seeds, trajectories_nm)
     angles = scan_angles_rad(config.scan.n_points)
     lag_xy, lag_z = config.stage.lag_factors(period)
     ctrl = config.controller

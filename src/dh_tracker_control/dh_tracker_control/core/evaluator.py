@@ -54,10 +54,10 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from dh_tracker_sim.core.physics import brownian_trajectory_nm, stage_step_nm
+from dh_tracker_sim.core.physics import stage_step_nm
 from dh_tracker_sim.core.rng import Stream, uniform
 
-from .episode import EpisodeConfig, n_scans
+from .episode import EpisodeConfig, episode_trajectories_nm, n_scans
 from .metrics import EpisodeMetrics, MetricsAccumulator
 from .tracker import Estimate
 
@@ -535,14 +535,7 @@ def evaluate_batch(
     n_par, n_ep = theta.shape[0], seeds.size
     steps = n_scans(base)
     period = base.scan.period_s
-    if trajectories_nm is None:
-        particle = brownian_trajectory_nm(seeds, steps, base.motion.diffusion_um2_per_s, period)
-    else:
-        particle = np.asarray(trajectories_nm, dtype=float)
-        if particle.ndim != 3 or particle.shape[0] != n_ep or particle.shape[1] < steps \
-                or particle.shape[2] != 3:
-            raise ValueError(f"trajectories_nm has shape {particle.shape}; expected "
-                             f"({n_ep}, >= {steps}, 3)")
+    particle = episode_trajectories_nm(base, seeds, trajectories_nm)
 
     # Row b = p * E + e.
     n_rows = n_par * n_ep
