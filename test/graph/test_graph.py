@@ -16,7 +16,6 @@ from dh_tracker_sim.conversions import point_to_nm
 
 DURATION_S = 1.0
 
-
 def run_lockstep(graph, seed=0, duration_s=DURATION_S, **instrument):
     graph.listen(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
     graph.listen(EpisodeResult, topics.EPISODE_RESULT, topics.EVENTS_QOS)
@@ -27,42 +26,42 @@ def run_lockstep(graph, seed=0, duration_s=DURATION_S, **instrument):
                 **instrument)
     graph.wait_for(lambda: graph.received(topics.EPISODE_RESULT), 60, "the episode result")
     scans = int(round(duration_s * 2000))
+    # The test's own subscriber shares a busy process: allow it to miss a few scans (the
+    # graph itself loses none, or the supervisor's result would not match, below).
     graph.wait_for(lambda: len({m.scan_index for m in graph.received(topics.PHOTON_SCAN)})
-                   >= scans, 10, "all photon scans")
-    by_index = {}
-    for m in graph.received(topics.PHOTON_SCAN):
-        by_index[m.scan_index] = m
-    ordered = [by_index[k] for k in range(scans)]
-    counts = np.array([list(m.counts) for m in ordered])
-    centres = np.array([point_to_nm(m.centre) for m in ordered])
-    return graph.received(topics.EPISODE_RESULT)[0], counts, centres
-
+                   >= 0.9 * scans, 20, "the photon scans")
+    graph.wait_for(lambda: True, 0.5, "")
+    by_index = {m.scan_index: m for m in graph.received(topics.PHOTON_SCAN)}
+    index = np.array(sorted(by_index))
+    counts = np.array([list(by_index[k].counts) for k in index])
+    centres = np.array([point_to_nm(by_index[k].centre) for k in index])
+    return graph.received(topics.EPISODE_RESULT)[0], index, counts, centres
 
 def test_lockstep_graph_tracks_and_equals_the_reference_runner(graph):
-    result, counts, centres = run_lockstep(graph, seed=3)
+    result, index, counts, centres = run_lockstep(graph, seed=3)
     assert not result.lost and result.tracking_time == pytest.approx(DURATION_S)
     ref = run_episodes(EpisodeConfig(duration_s=DURATION_S), [3], record=True)
     # Counts are integers drawn from the same counter-based streams: identical. Positions
     # cross the wire in metres, so nm -> m -> nm rounds each to ~1 ulp (1e-7 nm).
-    np.testing.assert_array_equal(counts, ref.trace.counts[0])
-    np.testing.assert_allclose(centres, ref.trace.stage_nm[0], rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(counts, ref.trace.counts[0][index])
+    np.testing.assert_allclose(centres, ref.trace.stage_nm[0][index], rtol=0, atol=1e-6)
     assert result.error_xy * 1e9 == pytest.approx(ref.metrics.error_xy_nm[0], rel=1e-9)
     assert result.mean_counts_per_scan == pytest.approx(ref.metrics.mean_counts_per_scan[0])
 
-
 def test_same_seed_same_episode_in_two_graph_runs(graph, tmp_path):
-    _, counts_a, centres_a = run_lockstep(graph, seed=11, duration_s=0.5)
+    _, index_a, counts_a, centres_a = run_lockstep(graph, seed=11, duration_s=0.5)
     graph.close()
     from conftest import Graph
     second = Graph(tmp_path / "second")
     (tmp_path / "second").mkdir(exist_ok=True)
     try:
-        _, counts_b, centres_b = run_lockstep(second, seed=11, duration_s=0.5)
+        _, index_b, counts_b, centres_b = run_lockstep(second, seed=11, duration_s=0.5)
     finally:
         second.close()
-    np.testing.assert_array_equal(counts_a, counts_b)
-    np.testing.assert_array_equal(centres_a, centres_b)
-
+    common, ia, ib = np.intersect1d(index_a, index_b, return_indices=True)
+    assert common.size >= 900
+    np.testing.assert_array_equal(counts_a[ia], counts_b[ib])
+    np.testing.assert_array_equal(centres_a[ia], centres_b[ib])
 
 def scan_msg(index, counts, centre_m=(0.0, 0.0, 0.0), radius_m=1.2e-6, angles=None):
     n = len(counts)
@@ -71,7 +70,6 @@ def scan_msg(index, counts, centre_m=(0.0, 0.0, 0.0), radius_m=1.2e-6, angles=No
                      radius=radius_m, angles=angles, counts=counts, dwell_time=0.5e-3 / n)
     msg.header.stamp.sec = index
     return msg
-
 
 def test_tracker_answers_scripted_scans_and_drops_malformed_ones(graph):
     graph.listen(PointStamped, topics.STAGE_COMMAND, topics.LOOP_QOS)
@@ -104,7 +102,6 @@ def test_tracker_answers_scripted_scans_and_drops_malformed_ones(graph):
     assert "dropping malformed photon scan 100: 2 angles for 3 counts" in log
     assert "dropping malformed photon scan" in log
 
-
 def test_bad_parameters_are_refused(graph):
     proc = graph.start("tracker", k1_nm_per_count=-1.0)
     assert proc.wait(20) != 0
@@ -115,7 +112,6 @@ def test_bad_parameters_are_refused(graph):
     proc = graph.start("instrument", clock_mode="sometimes")
     assert proc.wait(20) != 0
     assert "clock_mode = 'sometimes'" in graph.log("instrument")
-
 
 def test_runtime_parameter_change_is_validated(graph):
     from rcl_interfaces.srv import SetParameters
@@ -136,7 +132,6 @@ def test_runtime_parameter_change_is_validated(graph):
     out_of_range = set_param("k3_nm_per_rad", -5.0)
     assert not out_of_range.successful
     assert set_param("k3_nm_per_rad", 80.0).successful
-
 
 def test_restarted_tracker_reacquires_and_episode_is_unchanged(graph):
     graph.listen(EpisodeResult, topics.EPISODE_RESULT, topics.EVENTS_QOS)

@@ -50,11 +50,16 @@ class _Episode:
     next_scan: int = 0
     n_points: int = 0
     published: bool = False
+    missed: int = 0
     pending: dict[int, tuple[np.ndarray, int, int]] = field(default_factory=dict)
+
 
 
 class Supervisor(Node):
     """Episode supervisor; see the module docstring."""
+
+    #: scans buffered behind a missing one before the gap is skipped
+    MAX_PENDING = 200
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("supervisor", **kwargs)
@@ -90,7 +95,26 @@ class Supervisor(Node):
             episode.start = episode.start or msg
             episode.expected_scans = int(msg.scans)
             episode.end_stamp = msg.header.stamp
+            # Scans still missing a second after the end never come: finish without them.
+            timer = self.create_timer(1.0, lambda: self._finish(msg.episode_index, timer))
         self._advance(msg.episode_index)
+
+    def _finish(self, index: int, timer: Any) -> None:
+        timer.cancel()
+        self.destroy_timer(timer)
+        episode = self._episode(index)
+        if episode.published:
+            return
+        while episode.pending:
+            first = min(episode.pending)
+            episode.missed += first - episode.next_scan
+            episode.next_scan = first
+            self._advance(index)
+            if episode.published:
+                return
+        if episode.missed:
+            self.get_logger().warn(f"episode {index}: {episode.missed} scans never arrived")
+        self._publish(episode, episode.end_stamp)
 
     def _on_truth(self, msg: PointStamped) -> None:
         key = stamp_to_ns(msg.header.stamp)
@@ -117,6 +141,14 @@ class Supervisor(Node):
         episode = self._episode(index)
         if episode.published or episode.start is None:
             return
+        if episode.pending and len(episode.pending) > self.MAX_PENDING:
+            # A scan never arrived (a reader too slow for its QoS depth): skip the gap
+            # rather than wait for it forever, and say so.
+            first = min(episode.pending)
+            self.get_logger().warn(f"episode {index}: scans {episode.next_scan}..{first - 1} "
+                                   "never arrived; skipping them")
+            episode.missed += first - episode.next_scan
+            episode.next_scan = first
         while episode.next_scan in episode.pending:
             error, total, episode.n_points = episode.pending.pop(episode.next_scan)
             episode.next_scan += 1

@@ -10,9 +10,10 @@
 | episode/event          | dh_tracker_msgs/EpisodeEvent  | instrument (sim) -> supervisor | EVENTS |
 | episode/result         | dh_tracker_msgs/EpisodeResult | supervisor -> (launcher, bags) | EVENTS |
 
-LOOP: reliable, keep last 100, volatile. Lockstep needs every message (a lost scan would
-stall the loop until the re-send timeout); on loopback reliability costs little, and depth
-100 absorbs a burst of 50 ms at 2 kHz without dropping.
+LOOP: reliable, keep last 1000, volatile. Lockstep needs every message (a lost scan would
+stall the loop until the re-send timeout); on loopback reliability costs little. A reliable
+keep-last writer overwrites samples a slow reader has not acknowledged, so the depth (0.5 s
+at 2 kHz) is what lets a busy subscriber (supervisor, recorder) keep every message.
 STATE: reliable, keep last 1, transient local: a node that starts late still gets the
 current stage position, as from a latched topic.
 EVENTS: reliable, keep last 100, transient local: episode events and results survive a
@@ -46,7 +47,7 @@ EPISODE_EVENT = "episode/event"
 EPISODE_RESULT = "episode/result"
 END_EPISODE_SERVICE = "instrument/end_episode"
 
-LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
