@@ -253,13 +253,11 @@ class Instrument(Node):
             return
         if self._k == 0:
             self.fresh_scans = 0
-        if self._k > 0 and self._state_stamp_ns == self._last_stamp_ns:
+        # _pending_ns still holds the stamp of the previous scan here.
+        if self._k > 0 and self._state_stamp_ns == self._pending_ns:
             self.fresh_scans += 1
         self._publish_scan()
-        self._last_stamp_ns = self._pending_ns
         self._advance()
-
-    _last_stamp_ns = -2
 
     @property
     def shutdown_when_done(self) -> bool:

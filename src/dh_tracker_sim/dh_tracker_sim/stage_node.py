@@ -62,6 +62,7 @@ class Stage(Node):
         validate_changes(self, STAGE_PARAMS, build_config, self._apply)
         self._position_nm = np.zeros(3)
         self._target_nm = np.zeros(3)
+        self._commanded = False   # a command was answered in the current timer period
         self._stamp = self.get_clock().now().to_msg()
         self._state_pub = self.create_publisher(PointStamped, topics.STAGE_STATE, topics.STATE_QOS)
         self.create_subscription(PointStamped, topics.STAGE_COMMAND, self._on_command,
@@ -108,7 +109,6 @@ class Stage(Node):
         self._step()
         self._publish()
 
-    _commanded = False
 
 
 def main(args: list[str] | None = None) -> None:
