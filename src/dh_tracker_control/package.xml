@@ -15,6 +15,8 @@
   <!-- evaluation, the reference runner and the tuner simulate episodes; the tracker node
        itself imports nothing from dh_tracker_sim but its range checks -->
   <exec_depend>dh_tracker_sim</exec_depend>
+  <!-- episode bags (episode_bags.py, episode_library) -->
+  <exec_depend>dh_tracker_bag</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
 

@@ -29,6 +29,7 @@ setup(
             f"supervisor = {PACKAGE}.supervisor_node:main",
             f"graph = {PACKAGE}.graph:main",
             f"run_episode = {PACKAGE}.run_episode:main",
+            f"episode_library = {PACKAGE}.episode_library:main",
         ],
     },
 )

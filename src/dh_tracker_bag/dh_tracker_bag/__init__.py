@@ -1,0 +1,1 @@
+"""Record, replay, inspect and recover rosbag2 MCAP bags (rosbags + mcap, no rosbag2)."""
