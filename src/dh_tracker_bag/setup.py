@@ -24,10 +24,10 @@ setup(
         "console_scripts": [
             f"recorder = {PACKAGE}.recorder_node:main",
             f"player = {PACKAGE}.player_node:main",
-            f"record = {PACKAGE}.cli:record_main",
-            f"play = {PACKAGE}.cli:play_main",
-            f"info = {PACKAGE}.cli:info_main",
-            f"recover = {PACKAGE}.cli:recover_main",
+            f"record = {PACKAGE}.cli:record",
+            f"play = {PACKAGE}.cli:play",
+            f"info = {PACKAGE}.cli:info",
+            f"recover = {PACKAGE}.cli:recover",
         ],
     },
 )

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .graph_description import CLOCK_MODES, GRAPH, NodeSpec, params_files
+from .graph_description import CLOCK_MODES, GRAPH, RECORDER, NodeSpec, params_files
 from .report import format_summary
 
 __all__ = ["GraphProcess", "main", "node_command"]
@@ -91,6 +91,9 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--diffusion-um2-per-s", type=float, help="D, um^2/s")
     parser.add_argument("--no-sim-hardware", action="store_true",
                         help="leave out the simulated instrument and stage (real drivers)")
+    parser.add_argument("--record", metavar="DIR",
+                        help="also record every topic into the rosbag2 MCAP bag DIR "
+                             "(dh_tracker_bag recorder; the instrument waits for it)")
     parser.add_argument("--timeout-s", type=float, default=0.0,
                         help="stop the graph after this wall time (0: no limit)")
     return parser.parse_args(argv)
@@ -108,10 +111,21 @@ def main(argv: list[str] | None = None) -> int:
                                     ("episodes", args.episodes), ("seed", args.seed),
                                     ("diffusion_um2_per_s", args.diffusion_um2_per_s))
                   if v is not None}
-    if instrument:
+    if args.record:
+        if os.path.exists(args.record):
+            print(f"graph: --record {args.record} exists already; a bag is never overwritten",
+                  file=sys.stderr)
+            return 2
+        # The recorder is a third photon_scan subscriber: the first scan waits for it.
+        instrument["min_scan_subscribers"] = 3
+    overrides: dict[str, dict[str, object]] = {"instrument": instrument} if instrument else {}
+    rec_files = files + [os.path.join(os.path.dirname(files[0]), "recorder.yaml")]
+    if args.record:
+        overrides["recorder"] = {"output": os.path.abspath(args.record)}
+    if overrides:
         tmp = tempfile.mkdtemp(prefix="dh_graph_")
-        files = files + [write_overrides(os.path.join(tmp, "overrides.yaml"),
-                                         {"instrument": instrument})]
+        extra = write_overrides(os.path.join(tmp, "overrides.yaml"), overrides)
+        files, rec_files = files + [extra], rec_files + [extra]
 
     import rclpy
 
@@ -134,6 +148,8 @@ def main(argv: list[str] | None = None) -> int:
     code = 0
     started = time.monotonic()
     try:
+        if args.record:
+            graph.start("recorder", node_command(RECORDER, rec_files))
         for spec in GRAPH:
             if spec.hardware and args.no_sim_hardware:
                 continue

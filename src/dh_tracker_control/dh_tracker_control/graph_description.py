@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-__all__ = ["CLOCK_MODES", "GRAPH", "NodeSpec", "config_dir", "params_files"]
+__all__ = ["CLOCK_MODES", "GRAPH", "RECORDER", "NodeSpec", "config_dir", "params_files"]
 
 CLOCK_MODES = ("lockstep", "realtime")
 
@@ -30,6 +30,9 @@ GRAPH = (
     NodeSpec("dh_tracker_control", "tracker", "tracker"),
     NodeSpec("dh_tracker_control", "supervisor", "supervisor"),
 )
+
+#: the optional bag recorder (``graph --record DIR``); not part of the launch file's graph
+RECORDER = NodeSpec("dh_tracker_bag", "recorder", "recorder")
 
 
 def config_dir() -> str:

@@ -1,0 +1,15 @@
+# Parameters of the bag recorder (dh_tracker_bag recorder). Load with
+# `--ros-args --params-file config/recorder.yaml`; see docs/bags.md.
+recorder:
+  ros__parameters:
+    output: ""                  # bag directory to create ("" : bag_<UTC date_time>)
+    topics: ""                  # comma-separated; "" records every topic
+    exclude_topics: "/rosout,/parameter_events"
+    depth: 1000                 # subscription keep-last depth (0.5 s at 2 kHz, like LOOP_QOS)
+    discovery_period_s: 0.1
+    chunk_size_bytes: 786432    # close a chunk at 768 KiB ...
+    chunk_interval_s: 0.5       # ... or 0.5 s: at most this much is lost on SIGKILL
+    compression: none           # none | zstd | lz4
+    fsync: false
+    max_duration_s: 0.0         # 0: until SIGINT/SIGTERM
+    stats_period_s: 5.0

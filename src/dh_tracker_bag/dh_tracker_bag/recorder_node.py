@@ -1,0 +1,175 @@
+"""recorder: subscribe raw (serialized) to all or selected topics and write a rosbag2 MCAP bag.
+
+Topics are discovered every ``discovery_period_s``; a topic is subscribed once it has a
+publisher (so its offered QoS is known and written to the bag), with rosbag2's QoS rules
+(reliable if every publisher is, transient local if every publisher is, keep last ``depth``).
+Each message is written with its receive time (ns, the node's clock: system time, or /clock
+with ``use_sim_time``) and its CDR bytes unchanged (header stamps included).
+
+Chunks are closed every ``chunk_interval_s`` (or ``chunk_size_bytes``) and handed to the OS:
+a SIGKILL loses at most the open chunk, and ``recover`` rebuilds the bag. SIGINT/SIGTERM
+close the bag cleanly (MCAP summary + metadata.yaml).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from rclpy.node import Node
+
+from dh_tracker_sim.core.validation import ConfigError
+from dh_tracker_sim.ros_params import Param, declare, run_node
+
+from .core import BagError, BagWriter, make_typestore
+from .msg_types import message_class
+from .ros_qos import recording_qos, to_bag_qos
+
+__all__ = ["RECORDER_PARAMS", "Recorder", "main", "parse_topic_list"]
+
+RECORDER_PARAMS = (
+    Param("output", "", "bag directory to create (empty: bag_<UTC date_time> here)",
+          read_only=True),
+    Param("topics", "", "comma-separated topics to record (empty: every topic)",
+          read_only=True),
+    Param("exclude_topics", "/rosout,/parameter_events",
+          "comma-separated topics never recorded", read_only=True),
+    Param("depth", 1000, "subscription history depth (keep last), messages", 1, 1_000_000,
+          read_only=True),
+    Param("discovery_period_s", 0.1, "how often new topics are looked for, s", 0.01, 60.0),
+    Param("chunk_size_bytes", 786432, "close an MCAP chunk at this size, bytes", 1024, 2**30,
+          read_only=True),
+    Param("chunk_interval_s", 0.5,
+          "close an MCAP chunk at this age, s: at most this much is lost on SIGKILL "
+          "(0: by size only)", 0.0, 3600.0, read_only=True),
+    Param("compression", "none", "per-chunk compression", choices=("none", "zstd", "lz4"),
+          read_only=True),
+    Param("fsync", False, "fsync every chunk (survives power loss)", read_only=True),
+    Param("max_duration_s", 0.0, "stop and close the bag after this long, s (0: no limit)",
+          0.0, 1e7),
+    Param("stats_period_s", 5.0, "log message counts this often, s (0: never)", 0.0, 3600.0),
+)
+
+
+def parse_topic_list(text: str) -> list[str]:
+    """``"a, /b"`` -> ``["/a", "/b"]`` (absolute names)."""
+    return [t if t.startswith("/") else "/" + t
+            for t in (s.strip() for s in text.split(",")) if t]
+
+
+class Recorder(Node):
+    """Raw-subscribing bag recorder; see the module docstring."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("recorder", **kwargs)
+        v = declare(self, RECORDER_PARAMS)
+        self._values = v
+        out = v["output"] or time.strftime("bag_%Y_%m_%d-%H_%M_%S", time.gmtime())
+        self._wanted = set(parse_topic_list(v["topics"]))
+        self._excluded = set(parse_topic_list(v["exclude_topics"]))
+        self._store = make_typestore()
+        try:
+            self.writer = BagWriter(out, chunk_size_bytes=v["chunk_size_bytes"],
+                                    chunk_interval_s=v["chunk_interval_s"],
+                                    compression=v["compression"], fsync=v["fsync"],
+                                    typestore=self._store)
+        except BagError as error:
+            raise ConfigError(str(error)) from None
+        self.path = Path(out)
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)
+        self._subs: dict[str, Any] = {}
+        self._skipped: set[str] = set()
+        self.received = 0
+        self.done = False
+        self._started = time.monotonic()
+        self.create_timer(v["discovery_period_s"], self._discover)
+        self.create_timer(0.05, self._tick)
+        self._last_stats = time.monotonic()
+        self._discover()
+        what = ", ".join(sorted(self._wanted)) if self._wanted else "every topic"
+        self.get_logger().info(f"recording {what} to {self.path}")
+
+    # -- discovery --------------------------------------------------------------------
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._subs or topic in self._skipped or topic in self._excluded:
+                continue
+            if self._wanted and topic not in self._wanted:
+                continue
+            if len(types) != 1:
+                self._skip(topic, f"it has {len(types)} types ({', '.join(types)})")
+                continue
+            pubs = self.get_publishers_info_by_topic(topic)
+            if not pubs:
+                continue                     # wait for a publisher: its QoS goes in the bag
+            self._subscribe(topic, types[0], [p.qos_profile for p in pubs])
+
+    def _skip(self, topic: str, why: str) -> None:
+        self._skipped.add(topic)
+        self.get_logger().warn(f"not recording {topic}: {why}")
+
+    def _subscribe(self, topic: str, msgtype: str, offered: list[Any]) -> None:
+        try:
+            cls = message_class(msgtype)
+            cid = self.writer.add_topic(topic, msgtype, qos=[to_bag_qos(q) for q in offered])
+        except (ValueError, BagError) as error:
+            self._skip(topic, str(error))
+            return
+        writer = self.writer
+        clock = self.get_clock()
+        if self._sim_time:
+            def on_message(data: bytes) -> None:
+                writer.write(cid, clock.now().nanoseconds, data)
+                self.received += 1
+        else:
+            now = time.time_ns
+
+            def on_message(data: bytes) -> None:
+                writer.write(cid, now(), data)
+                self.received += 1
+        qos = recording_qos(offered, self._values["depth"])
+        self._subs[topic] = self.create_subscription(cls, topic, on_message, qos, raw=True)
+        self.get_logger().info(f"subscribed {topic} ({msgtype}, {qos.reliability.name.lower()},"
+                               f" {qos.durability.name.lower()})")
+
+    # -- housekeeping -----------------------------------------------------------------
+    def _tick(self) -> None:
+        if self.writer.closed:
+            return
+        self.writer.flush_if_due()
+        now = time.monotonic()
+        period = self._values["stats_period_s"]
+        if period and now - self._last_stats >= period:
+            self._last_stats = now
+            self.get_logger().info(self.stats_line())
+        limit = self._values["max_duration_s"]
+        if limit and now - self._started >= limit:
+            self.done = True
+
+    def stats_line(self) -> str:
+        w = self.writer
+        return (f"{w.messages_written} messages on {len(self._subs)} topics, "
+                f"{w.messages_flushed} in {w.chunks_flushed} completed chunks")
+
+    def close(self) -> None:
+        """Close the bag (idempotent)."""
+        if self.writer.closed:
+            return
+        self.writer.close()
+        counts = ", ".join(f"{t.topic} {t.count}" for t in self.writer.topics.values())
+        self.get_logger().info(f"closed {self.path}: {self.writer.messages_written} messages "
+                               f"({counts})")
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``ros2 run dh_tracker_bag recorder``."""
+    run_node(Recorder, args, finished=lambda node: node.done)
+
+
+if __name__ == "__main__":
+    main()
