@@ -10,7 +10,9 @@ An episode bag holds the graph's topics (names as in ``dh_tracker_sim.topics``, 
   stamped with its scan's stamp;
 * with ``reference_run`` (the library's default), the closed-loop run at the given
   parameters: ``/photon_scan``, ``/stage/command``, ``/stage/state``, ``/tracker/estimate``,
-  ``/episode/result``.
+  ``/episode/result``. Commands and estimates are what the tracker node computes from the
+  written scans (bit for bit: the scan centre in m, as on the wire); states and the result
+  are the core runner's (within ~1e-7 nm of the graph, which rounds positions to m).
 
 Stamps are the lockstep graph's: scan k of an episode that starts after ``first_scan``
 scans is stamped ``(first_scan + k) * period``, and so is its bag (receive) time. The
@@ -39,7 +41,7 @@ from dh_tracker_sim.core.validation import ConfigError
 
 from .core.episode import EpisodeConfig, n_scans, run_episodes
 from .core.recorded import RecordedEpisodes
-from .core.tracker import estimate
+from .core.tracker import estimate, next_command_nm
 
 __all__ = ["TOPICS", "EpisodeBagSummary", "episode_bag_paths", "library_config",
            "load_episodes", "write_episode_bag", "write_library"]
@@ -96,7 +98,8 @@ def _stamp(store: Any, ns: int) -> Any:
 
 
 def _point(store: Any, xyz_nm: ArrayLike) -> Any:
-    x, y, z = (float(v) * _M for v in np.asarray(xyz_nm, dtype=float))
+    # As dh_tracker_sim.conversions.nm_to_point: the same floats as the nodes send.
+    x, y, z = (float(v) / 1e9 for v in np.asarray(xyz_nm, dtype=float))
     return store.types["geometry_msgs/msg/Point"](x=x, y=y, z=z)
 
 
@@ -185,6 +188,10 @@ def write_episode_bag(
             last_state = stage_step_nm(stage[-1], tr.command_nm[0, -1], lag_xy, lag_z,
                                        config.stage.travel_xy_nm, config.stage.travel_z_nm)
             states = np.vstack([stage[1:], last_state[None]])
+            # The tracker node acts on the centre as it crossed the wire (m), so its
+            # commands can differ from the core's by an ulp: write what the node computes.
+            wire_nm = np.array([[float(v) / 1e9 for v in c] for c in stage]) * 1e9
+            commands_nm = next_command_nm(wire_nm, est, ctrl)
             angle_list = angles.tolist()
             Scan = T["dh_tracker_msgs/msg/PhotonScan"]
             Est = T["dh_tracker_msgs/msg/TrackerEstimate"]
@@ -197,7 +204,7 @@ def write_episode_bag(
                     counts=tr.counts[0, k].astype(np.uint32),
                     dwell_time=config.scan.dwell_time_s))
                 put("ground_truth", ns, PS(header=header(ns), point=_point(store, traj[k])))
-                command = _point(store, tr.command_nm[0, k])
+                command = _point(store, commands_nm[k])
                 put("stage_command", ns, PS(header=header(ns), point=command))
                 put("tracker_estimate", ns, Est(
                     header=header(ns), scan_index=k, e_x=float(est.e_x[k]),

@@ -1,0 +1,89 @@
+"""Episode bags without ROS: library bags hold the reference run; load_episodes gives the
+tuner's RecordedEpisodes and refuses inconsistent sets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dh_tracker_bag.core import BagError, BagReader
+from dh_tracker_control.core import EpisodeConfig, run_episodes
+from dh_tracker_control.core.recorded import RecordedEpisodes
+from dh_tracker_control.episode_bags import (
+    TOPICS,
+    library_config,
+    load_episodes,
+    write_episode_bag,
+    write_library,
+)
+from dh_tracker_control.episode_library import main as library_main
+
+DURATION_S = 0.2     # 400 scans
+
+
+def test_library_bags_load_as_the_seeds_own_episodes(tmp_path):
+    write_library(tmp_path, [3, 4, 5], [1.0], DURATION_S)
+    got = load_episodes(tmp_path / "d_1um2_per_s")
+    want = RecordedEpisodes.simulate([3, 4, 5], 1.0, 400)
+    assert got.seeds.tolist() == [3, 4, 5]
+    assert got.rate_hz == 2000.0 and got.diffusion_um2_per_s == 1.0
+    # nm -> m on the wire -> nm: equal to rounding (1e-9 nm)
+    np.testing.assert_allclose(got.trajectories_nm, want.trajectories_nm, rtol=0, atol=1e-9)
+    assert got.sources[0].endswith("d_1um2_per_s/seed_000003")
+    # a glob and a list of bag directories give the same set
+    globbed = load_episodes(str(tmp_path / "d_1um2_per_s" / "seed_*"))
+    assert globbed.seeds.tolist() == [3, 4, 5]
+
+
+def test_reference_run_in_the_bag_is_the_core_runner(tmp_path):
+    config = library_config(1.0, DURATION_S)
+    write_episode_bag(tmp_path / "bag", seed=7, config=config)
+    ref = run_episodes(config, [7], record=True, stop_on_loss=False)
+    with BagReader(tmp_path / "bag") as bag:
+        data = bag.read([TOPICS["photon_scan"], TOPICS["stage_command"],
+                         TOPICS["episode_result"], TOPICS["episode_event"]])
+    scans = [m for _, m in data[TOPICS["photon_scan"]]]
+    commands = np.array([[m.point.x, m.point.y, m.point.z]
+                         for _, m in data[TOPICS["stage_command"]]]) * 1e9
+    assert [s.scan_index for s in scans] == list(range(400))
+    assert np.array_equal(np.array([s.counts for s in scans]), ref.trace.counts[0])
+    np.testing.assert_allclose(commands, ref.trace.command_nm[0], rtol=0, atol=1e-9)
+    stamps = [t for t, _ in data[TOPICS["photon_scan"]]]
+    assert stamps == [k * 500_000 for k in range(400)]           # the lockstep clock
+    (_, result), = data[TOPICS["episode_result"]]
+    assert result.seed == 7 and result.tracking_time == pytest.approx(
+        float(ref.metrics.tracking_time_s[0]))
+    events = [m.event for _, m in data[TOPICS["episode_event"]]]
+    assert events == [0, 1]
+
+
+def test_mixed_d_lengths_and_missing_bags_are_refused(tmp_path):
+    write_library(tmp_path / "a", [0], [1.0, 2.0], DURATION_S)
+    with pytest.raises(BagError, match=r"2 different D values: 1 um\^2/s .*2 um\^2/s"):
+        load_episodes(tmp_path / "a")
+    write_library(tmp_path / "b", [0], [1.0], 0.1, reference_run=False)
+    sets = [tmp_path / "a" / "d_1um2_per_s", tmp_path / "b" / "d_1um2_per_s"]
+    with pytest.raises(BagError, match=r"different lengths .*: 400.*: 200"):
+        load_episodes(sets)
+    cut = load_episodes(sets, n_scans=200)
+    assert cut.n_scans == 200 and cut.n_episodes == 2
+    with pytest.raises(BagError, match="no such bag directory"):
+        load_episodes(tmp_path / "nope")
+    with pytest.raises(BagError, match="holds no rosbag2 bag"):
+        (tmp_path / "empty").mkdir()
+        load_episodes(tmp_path / "empty")
+
+
+def test_episode_library_command(tmp_path, capsys):
+    code = library_main(["--out", str(tmp_path), "--episodes", "2", "--seed-start", "10",
+                         "--diffusion-um2-per-s", "0.5", "--duration-s", "0.1"])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "wrote 2 episode bags" in out and "D = 0.5 um^2/s: 2 episodes" in out
+    loaded = load_episodes(tmp_path)
+    assert loaded.seeds.tolist() == [10, 11] and loaded.n_scans == 200
+    assert library_main(["--out", str(tmp_path), "--episodes", "0"]) == 2
+
+
+def test_default_config_matches_episode_config():
+    assert library_config(1.0, 9.0) == EpisodeConfig(duration_s=9.0)

@@ -1,0 +1,148 @@
+"""Recorder and player nodes on real DDS: the graph records every message, a killed recorder
+leaves a recoverable bag, replayed scans reproduce the commands, playback keeps time."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+from conftest import CONTROL_BIN
+
+from dh_tracker_bag.core import BagReader, recover
+from dh_tracker_control.core.recorded import RecordedEpisodes
+from dh_tracker_control.episode_bags import (
+    TOPICS,
+    library_config,
+    load_episodes,
+    write_episode_bag,
+)
+
+pytest.importorskip("rclpy", reason="node tests need rclpy (run via make test)")
+
+
+def test_graph_record_keeps_every_message_and_splits_episodes(graph_harness, tmp_path):
+    g = graph_harness
+    bag = tmp_path / "run"
+    out = subprocess.run([str(CONTROL_BIN / "graph"), "--clock-mode", "lockstep",
+                          "--duration-s", "0.25", "--episodes", "2", "--seed", "40",
+                          "--record", str(bag), "--timeout-s", "150"],
+                         env=g.env, capture_output=True, text=True, timeout=200)
+    assert out.returncode == 0, out.stderr[-3000:]
+    with BagReader(bag) as reader:
+        counts = {t.topic: t.count for t in reader.topics()}
+        stamps = {topic: {m.data[4:12] for m in reader.messages([topic])}
+                  for topic in ("/photon_scan", "/particle/ground_truth", "/stage/command",
+                                "/tracker/estimate")}
+    # Every scan of both episodes, on every loop topic (a lockstep re-send after a slow
+    # answer publishes a scan twice: the recorder keeps that too, so count >= 1000).
+    for topic, unique in stamps.items():
+        assert len(unique) == 1000 and counts[topic] >= 1000, (topic, counts)
+    assert counts["/episode/event"] == 4 and counts["/episode/result"] == 2
+    episodes = load_episodes(bag)
+    assert episodes.seeds.tolist() == [40, 41] and episodes.n_scans == 500
+    assert episodes.sources[1].endswith("run#1")
+    want = RecordedEpisodes.simulate([40, 41], 1.0, 500)
+    # episode 1 starts wherever the stage was: relative to its first scan centre it is
+    # the seed's own Brownian motion (to the nm <-> m rounding on the wire)
+    np.testing.assert_allclose(episodes.trajectories_nm, want.trajectories_nm, atol=1e-6)
+
+
+def test_sigkill_recorder_then_recover_reads_up_to_the_last_chunk(graph_harness, tmp_path):
+    g = graph_harness
+    from geometry_msgs.msg import PointStamped
+
+    from dh_tracker_sim import topics
+
+    pub = g.node.create_publisher(PointStamped, "/counter", topics.LOOP_QOS)
+    bag = tmp_path / "killed"
+    rec = g.start("recorder", output=str(bag), topics="/counter", chunk_interval_s=0.2,
+                  stats_period_s=0.25)
+    g.wait_for(lambda: pub.get_subscription_count() > 0, 30, "the recorder to subscribe")
+    sent = 0
+    deadline = time.monotonic() + 2.0
+    while time.monotonic() < deadline:
+        msg = PointStamped()
+        msg.point.x = float(sent)
+        pub.publish(msg)
+        sent += 1
+        time.sleep(0.001)
+    time.sleep(0.6)                                  # a stats line after the last message
+    logged = re.findall(r"(\d+) messages on 1 topics, (\d+) in (\d+) completed chunks",
+                        g.log("recorder"))
+    rec.send_signal(signal.SIGKILL)
+    rec.wait(10)
+    flushed = int(logged[-1][1])
+    assert flushed > 0
+    result = recover(bag)
+    assert result.messages >= flushed
+    with BagReader(bag) as reader:
+        xs = [reader.decode(m).point.x for m in reader.messages()]
+    assert xs == [float(i) for i in range(len(xs))]   # a gap-free prefix of what was sent
+    assert len(xs) <= sent
+
+
+def test_replayed_scans_reproduce_the_recorded_commands(graph_harness, tmp_path):
+    """Open loop: the reference run's photon scans, played to a fresh tracker."""
+    g = graph_harness
+    from geometry_msgs.msg import PointStamped
+
+    from dh_tracker_sim import topics
+
+    bag = tmp_path / "episode"
+    write_episode_bag(bag, seed=5, config=library_config(1.0, 0.25))
+    g.listen(PointStamped, topics.STAGE_COMMAND, topics.LOOP_QOS)
+    g.start("tracker")
+    g.wait_for(lambda: g.node.count_publishers(topics.STAGE_COMMAND) > 0, 30, "the tracker")
+    # delay_s: both ends of a reliable volatile match must be up before the first sample
+    g.start("player", bag=str(bag), topics="/photon_scan", rate=2.0, wait_for_subscribers=1,
+            delay_s=1.0)
+    g.wait_for(lambda: len(g.received(topics.STAGE_COMMAND)) >= 500, 60, "500 commands")
+    got = [(m.header.stamp.nanosec, m.point.x, m.point.y, m.point.z)
+           for m in g.received(topics.STAGE_COMMAND)]
+    with BagReader(bag) as reader:
+        want = [(m.header.stamp.nanosec, m.point.x, m.point.y, m.point.z)
+                for _, m in reader.read([TOPICS["stage_command"]])[TOPICS["stage_command"]]]
+    assert got == want                                # exactly: same floats, same order
+
+
+def test_player_timing_rate_offset_and_remap(graph_harness, tmp_path, store):
+    g = graph_harness
+    from conftest import point_stamped
+    from geometry_msgs.msg import PointStamped
+
+    from dh_tracker_bag.core import BagWriter
+    from dh_tracker_sim import topics
+
+    bag = tmp_path / "timed"
+    period_ns = 10_000_000                            # 100 Hz for 2 s
+    with BagWriter(bag, typestore=store) as w:
+        c = w.add_topic("/a", "geometry_msgs/msg/PointStamped")
+        d = w.add_topic("/b", "geometry_msgs/msg/PointStamped")
+        for i in range(200):
+            w.write(c, 10**9 + i * period_ns, store.serialize_cdr(point_stamped(store, i),
+                                                                  "geometry_msgs/msg/PointStamped"))
+            w.write(d, 10**9 + i * period_ns, store.serialize_cdr(point_stamped(store, -i),
+                                                                  "geometry_msgs/msg/PointStamped"))
+    arrivals: list[tuple[float, float]] = []
+    g.node.create_subscription(PointStamped, "/replayed",
+                               lambda m: arrivals.append((time.monotonic(), m.point.x)),
+                               topics.LOOP_QOS)
+    g.listen(PointStamped, "/b", topics.LOOP_QOS)
+    g.start("player", bag=str(bag), topics="/a", remap="/a:=/replayed", rate=2.0,
+            start_offset_s=0.5, wait_for_subscribers=1, delay_s=1.0)
+    g.wait_for(lambda: len(arrivals) >= 150, 30, "150 replayed messages")
+    time.sleep(0.3)
+    xs = [x for _, x in arrivals]
+    assert xs == [float(i) for i in range(50, 200)]   # offset 0.5 s skips 50; /a only
+    assert g.received("/b") == []                     # not selected
+    t = np.array([a for a, _ in arrivals])
+    want = (np.arange(150) * period_ns * 1e-9) / 2.0   # rate 2
+    error = (t - t[0]) - want
+    # stated tolerance (docs/bags.md): within 20 ms of schedule on a loaded 2-core machine
+    assert np.median(np.abs(error)) < 0.005 and np.abs(error).max() < 0.02, error
+    assert os.path.exists(bag / "metadata.yaml")
