@@ -15,3 +15,4 @@ player:
     wait_timeout_s: 30.0
     delay_s: 0.0
     shutdown_when_done: true
+    ack_timeout_s: 5.0          # at the end, wait for reliable subscribers to acknowledge

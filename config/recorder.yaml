@@ -5,7 +5,8 @@ recorder:
     output: ""                  # bag directory to create ("" : bag_<UTC date_time>)
     topics: ""                  # comma-separated; "" records every topic
     exclude_topics: "/rosout,/parameter_events"
-    depth: 1000                 # subscription keep-last depth (0.5 s at 2 kHz, like LOOP_QOS)
+    depth: 10000                # subscription keep-last depth: 5 s at 2 kHz buffered by the DDS
+                                # reader while the recorder thread is descheduled
     discovery_period_s: 0.1
     chunk_size_bytes: 786432    # close a chunk at 768 KiB ...
     chunk_interval_s: 0.5       # ... or 0.5 s: at most this much is lost on SIGKILL

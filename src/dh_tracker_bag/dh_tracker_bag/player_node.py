@@ -19,6 +19,7 @@ import threading
 import time
 from typing import Any
 
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
@@ -55,6 +56,8 @@ PLAYER_PARAMS = (
     Param("delay_s", 0.0, "sleep this long before playing, s", 0.0, 3600.0, read_only=True),
     Param("shutdown_when_done", True, "exit after the last message (unless loop)",
           read_only=True),
+    Param("ack_timeout_s", 5.0, "at the end, wait this long for subscribers to acknowledge "
+          "every reliable message, s", 0.0, 3600.0, read_only=True),
 )
 
 
@@ -173,6 +176,9 @@ class Player(Node):
         except Exception as error:  # a corrupt chunk: say so and stop
             self.get_logger().error(f"playback stopped: {error}")
         finally:
+            # Reliable samples still unacknowledged would be lost if the process exited now.
+            for pub in self._pubs.values():
+                pub.wait_for_all_acked(Duration(seconds=self._v["ack_timeout_s"]))
             self.get_logger().info(f"played {self.published} messages")
             self.done = True
 

@@ -8,7 +8,8 @@ with ``use_sim_time``) and its CDR bytes unchanged (header stamps included).
 
 Chunks are closed every ``chunk_interval_s`` (or ``chunk_size_bytes``) and handed to the OS:
 a SIGKILL loses at most the open chunk, and ``recover`` rebuilds the bag. SIGINT/SIGTERM
-close the bag cleanly (MCAP summary + metadata.yaml).
+first drain what the DDS readers hold, then close the bag cleanly (MCAP summary +
+metadata.yaml).
 """
 
 from __future__ import annotations
@@ -20,13 +21,18 @@ from typing import Any
 from rclpy.node import Node
 
 from dh_tracker_sim.core.validation import ConfigError
-from dh_tracker_sim.ros_params import Param, declare, run_node
+from dh_tracker_sim.ros_params import Param, declare
 
 from .core import BagError, BagWriter, make_typestore
 from .msg_types import message_class
 from .ros_qos import recording_qos, to_bag_qos
 
 __all__ = ["RECORDER_PARAMS", "Recorder", "main", "parse_topic_list"]
+
+#: after SIGINT/SIGTERM: stop draining once no message came for this long, s ...
+DRAIN_QUIET_S = 0.3
+#: ... or after this long in any case, s
+DRAIN_MAX_S = 5.0
 
 RECORDER_PARAMS = (
     Param("output", "", "bag directory to create (empty: bag_<UTC date_time> here)",
@@ -35,7 +41,8 @@ RECORDER_PARAMS = (
           read_only=True),
     Param("exclude_topics", "/rosout,/parameter_events",
           "comma-separated topics never recorded", read_only=True),
-    Param("depth", 1000, "subscription history depth (keep last), messages", 1, 1_000_000,
+    Param("depth", 10000, "subscription history depth (keep last), messages: what the DDS "
+          "reader buffers while the Python thread is descheduled (5 s at 2 kHz)", 1, 1_000_000,
           read_only=True),
     Param("discovery_period_s", 0.1, "how often new topics are looked for, s", 0.01, 60.0),
     Param("chunk_size_bytes", 786432, "close an MCAP chunk at this size, bytes", 1024, 2**30,
@@ -167,8 +174,55 @@ class Recorder(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    """Entry point of ``ros2 run dh_tracker_bag recorder``."""
-    run_node(Recorder, args, finished=lambda node: node.done)
+    """Entry point of ``ros2 run dh_tracker_bag recorder``.
+
+    Unlike :func:`~dh_tracker_sim.ros_params.run_node`, SIGINT/SIGTERM do not shut rclpy
+    down at once: the recorder first drains what the DDS readers still hold (until no
+    message arrives for ``DRAIN_QUIET_S``, at most ``DRAIN_MAX_S``), then closes the bag.
+    """
+    import signal
+    import sys
+
+    import rclpy
+    from rclpy.exceptions import InvalidParameterValueException, ParameterException
+    from rclpy.signals import SignalHandlerOptions
+
+    from dh_tracker_sim.ros_params import make_executor
+
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = {"signal": 0}
+
+    def on_signal(signum: int, _frame: object) -> None:
+        if stop["signal"]:                    # a second signal: stop draining
+            raise KeyboardInterrupt
+        stop["signal"] = signum
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    node = None
+    try:
+        node = Recorder()
+        executor = make_executor()
+        executor.add_node(node)
+        while rclpy.ok() and not stop["signal"] and not node.done:
+            executor.spin_once(timeout_sec=0.1)
+        deadline = time.monotonic() + DRAIN_MAX_S
+        last, quiet_since = node.received, time.monotonic()
+        while rclpy.ok() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.02)
+            if node.received != last:
+                last, quiet_since = node.received, time.monotonic()
+            elif time.monotonic() - quiet_since >= DRAIN_QUIET_S:
+                break
+    except KeyboardInterrupt:
+        pass
+    except (ConfigError, InvalidParameterValueException, ParameterException) as error:
+        print(f"invalid parameters: {error}", file=sys.stderr, flush=True)
+        raise SystemExit(2) from None
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
 
 
 if __name__ == "__main__":

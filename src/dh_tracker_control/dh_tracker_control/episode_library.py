@@ -4,7 +4,8 @@ One bag per (D, seed) at ``OUT/d_<D>um2_per_s/seed_<seed>``: ground truth, episo
 and the closed-loop reference run at the default parameters (see
 :mod:`dh_tracker_control.episode_bags`). ``load_episodes(OUT/d_1um2_per_s)`` reads one D's set.
 
-    episode_library --out episodes --episodes 20 --seed-start 0 --diffusion-um2-per-s 1 --duration-s 9
+    episode_library --out episodes --episodes 20 --seed-start 0 \\
+        --diffusion-um2-per-s 1 --duration-s 9
 """
 
 from __future__ import annotations

@@ -14,7 +14,6 @@ from types import TracebackType
 from typing import Any
 
 import yaml
-
 from rosbags.interfaces import Connection
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
