@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         lost = "" if s.lost is None else (" lost" if s.lost else " tracked")  # type: ignore
         print(f"\r[{done}/{total}] {s.path} ({s.n_scans} scans, D = "  # type: ignore
               f"{s.diffusion_um2_per_s:g} um^2/s{lost}) "  # type: ignore
-              f"{time.monotonic() - started:.0f} s", end="", flush=True)
+              f"{time.monotonic() - started:.0f} s   ", end="", flush=True)
 
     try:
         base = replace(EpisodeConfig(), scan=ScanConfig(rate_hz=args.rate_hz))

@@ -33,7 +33,9 @@ def format_info(path: str | Path) -> str:
         BagError: naming the file, if the bag is missing, interrupted or corrupt.
     """
     with BagReader(path) as bag:
-        size = sum(p.stat().st_size for p in Path(path).iterdir() if p.is_file())
+        # the storage files and metadata.yaml (not a recovered bag's *.interrupted original)
+        size = sum(p.stat().st_size for p in bag.files) + (Path(path) / "metadata.yaml").stat(
+        ).st_size
         topics = bag.topics()
         width = max((len(t.topic) for t in topics), default=0)
         twidth = max((len(t.msgtype) for t in topics), default=0)
