@@ -8,7 +8,7 @@ import textwrap
 
 import pytest
 import yaml
-from conftest import ROOT, point_stamped
+from bag_helpers import ROOT, point_stamped
 
 from dh_tracker_bag.core import (
     BagError,

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import CONTROL_BIN
+from bag_helpers import CONTROL_BIN
 
 from dh_tracker_bag.core import BagReader, recover
 from dh_tracker_control.core.recorded import RecordedEpisodes
@@ -112,7 +112,7 @@ def test_replayed_scans_reproduce_the_recorded_commands(graph_harness, tmp_path)
 
 def test_player_timing_rate_offset_and_remap(graph_harness, tmp_path, store):
     g = graph_harness
-    from conftest import point_stamped
+    from bag_helpers import point_stamped
     from geometry_msgs.msg import PointStamped
 
     from dh_tracker_bag.core import BagWriter
