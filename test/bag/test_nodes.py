@@ -146,3 +146,22 @@ def test_player_timing_rate_offset_and_remap(graph_harness, tmp_path, store):
     # stated tolerance (docs/bags.md): within 20 ms of schedule on a loaded 2-core machine
     assert np.median(np.abs(error)) < 0.005 and np.abs(error).max() < 0.02, error
     assert os.path.exists(bag / "metadata.yaml")
+
+
+def test_episode_bag_topics_and_qos_are_the_graphs():
+    """episode_bags mirrors dh_tracker_sim.topics without importing rclpy: keep them equal."""
+    from dh_tracker_bag.ros_qos import to_bag_qos
+    from dh_tracker_control import episode_bags
+    from dh_tracker_sim import topics
+
+    names = {"photon_scan": topics.PHOTON_SCAN, "stage_command": topics.STAGE_COMMAND,
+             "stage_state": topics.STAGE_STATE, "tracker_estimate": topics.TRACKER_ESTIMATE,
+             "ground_truth": topics.GROUND_TRUTH, "episode_event": topics.EPISODE_EVENT,
+             "episode_result": topics.EPISODE_RESULT}
+    assert episode_bags.TOPICS == {k: "/" + v for k, v in names.items()}
+    qos = {"photon_scan": topics.LOOP_QOS, "stage_state": topics.STATE_QOS,
+           "episode_event": topics.EVENTS_QOS}
+    for key, profile in qos.items():
+        mine, graph = episode_bags._QOS[key], to_bag_qos(profile)
+        assert (mine.history, mine.depth, mine.reliability, mine.durability) == \
+            (graph.history, graph.depth, graph.reliability, graph.durability), key
