@@ -87,3 +87,24 @@ def test_episode_library_command(tmp_path, capsys):
 
 def test_default_config_matches_episode_config():
     assert library_config(1.0, 9.0) == EpisodeConfig(duration_s=9.0)
+
+
+def test_rate_comes_from_the_scans_not_the_wall_clock(tmp_path, store):
+    """A real-time run too slow for its rate stamps scans further apart than the period;
+    the trajectory is still sampled at the nominal rate, which the scans' dwell time gives."""
+    from dh_tracker_bag.core import BagWriter
+
+    write_episode_bag(tmp_path / "lockstep", seed=2, config=library_config(1.0, DURATION_S))
+    with BagReader(tmp_path / "lockstep") as src, \
+            BagWriter(tmp_path / "slow", typestore=store) as dst:
+        channels = {t.topic: dst.add_topic(t.topic, t.msgtype, qos=list(t.qos))
+                    for t in src.topics()}
+        for m in src.messages():
+            msg = src.decode(m)
+            ns = 4 * (msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)  # 4x slower
+            msg.header.stamp.sec, msg.header.stamp.nanosec = ns // 10**9, ns % 10**9
+            dst.write(channels[m.topic], 4 * m.timestamp_ns + 1_700_000_000 * 10**9,
+                      store.serialize_cdr(msg, m.msgtype))
+    slow, fast = load_episodes(tmp_path / "slow"), load_episodes(tmp_path / "lockstep")
+    assert slow.rate_hz == fast.rate_hz == 2000.0
+    np.testing.assert_array_equal(slow.trajectories_nm, fast.trajectories_nm)

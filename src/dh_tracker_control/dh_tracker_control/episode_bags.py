@@ -277,6 +277,7 @@ class _Episode:
     end_ns: int | None = None
     truth: list[tuple[int, tuple[float, float, float]]] | None = None
     centre_nm: np.ndarray | None = None
+    rate_hz: float | None = None        #: from scan 0's dwell time x points, when recorded
 
 
 def _read_bag(path: Path) -> list[_Episode]:
@@ -290,6 +291,7 @@ def _read_bag(path: Path) -> list[_Episode]:
         episodes: dict[int, _Episode] = {}
         order: list[int] = []
         scans: dict[int, tuple[int, int, np.ndarray]] = {}   # stamp -> episode, k, centre
+        scan_rates: dict[int, float] = {}                    # episode -> 1 / (dwell * n)
         truth: list[tuple[int, tuple[float, float, float]]] = []
         for msg in bag.messages(wanted):
             m = bag.decode(msg)
@@ -306,6 +308,9 @@ def _read_bag(path: Path) -> list[_Episode]:
                 ns = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
                 scans[ns] = (int(m.episode_index), int(m.scan_index),
                              np.array([m.centre.x, m.centre.y, m.centre.z]) * 1e9)
+                if m.dwell_time > 0 and len(m.counts):
+                    scan_rates.setdefault(int(m.episode_index),
+                                          1.0 / (float(m.dwell_time) * len(m.counts)))
             else:
                 ns = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
                 truth.append((ns, (m.point.x, m.point.y, m.point.z)))
@@ -314,6 +319,7 @@ def _read_bag(path: Path) -> list[_Episode]:
                        "its episodes apart")
     for e in episodes.values():
         e.truth = []
+        e.rate_hz = scan_rates.get(e.index)
     starts = sorted((episodes[i].start_ns, i) for i in order)
     seen: set[int] = set()
     for ns, xyz in truth:
@@ -352,7 +358,8 @@ def load_episodes(paths: str | Path | Iterable[str | Path], *,
     Returns:
         :class:`RecordedEpisodes` with trajectories in nm relative to each episode's first
         scan centre (the stage start; the first ground-truth sample where the bag has no
-        photon scans), seeds from the START events, sources ``"<bag>"`` or
+        photon scans), seeds from the START events, the rate from the scans' dwell time x
+        points (else from the stamps' spacing), sources ``"<bag>"`` or
         ``"<bag>#<episode_index>"`` for multi-episode bags.
 
     Raises:
@@ -376,15 +383,20 @@ def load_episodes(paths: str | Path | Iterable[str | Path], *,
         listing = ", ".join(f"{d * 1e12:g} um^2/s ({src})" for d, src in by_d.items())
         raise BagError(bags[0], f"episodes have {len(ds)} different D values: {listing}; "
                        "expected one D per set (load each D's bags separately)")
+    # The scan rate: each scan's dwell time x points is its period (exact, whatever the wall
+    # clock did in a real-time run); without scans, the lockstep stamps' spacing.
     rates = []
     for e, src in zip(episodes, sources, strict=True):
         if len(e.truth or []) < 2:
             raise BagError(e.bag, f"episode {e.index} ({src}) has {len(e.truth or [])} "
                            "ground-truth samples; expected at least 2")
+        if e.rate_hz is not None:
+            rates.append(e.rate_hz)
+            continue
         dt = np.diff(np.array([t for t, _ in e.truth]))  # type: ignore[union-attr]
         rates.append(1e9 / float(np.median(dt)))
     rate = float(np.median(rates))
-    if abs(rate - round(rate)) < 1e-3 * rate:
+    if abs(rate - round(rate)) < 1e-6 * rate:
         rate = float(round(rate))
     for r, src in zip(rates, sources, strict=True):
         if abs(r - rate) > 0.01 * rate:
