@@ -14,3 +14,6 @@ recorder:
     fsync: false
     max_duration_s: 0.0         # 0: until SIGINT/SIGTERM
     stats_period_s: 5.0
+    subscribe_last: ""          # e.g. /photon_scan: subscribed only after ...
+    subscribe_last_after: ""    # ... these (comma-separated) are; graph --record sets both
+    subscribe_last_timeout_s: 10.0

@@ -43,6 +43,9 @@ def test_graph_record_keeps_every_message_and_splits_episodes(graph_harness, tmp
     for topic, unique in stamps.items():
         assert len(unique) == 1000 and counts[topic] >= 1000, (topic, counts)
     assert counts["/episode/event"] == 4 and counts["/episode/result"] == 2
+    # photon_scan is subscribed last, and the first scan waits for it: from scan 0 on,
+    # /clock and every stage state (one per command, plus the initial one) are there too
+    assert counts["/clock"] >= 1000 and counts["/stage/state"] >= 1001, counts
     episodes = load_episodes(bag)
     assert episodes.seeds.tolist() == [40, 41] and episodes.n_scans == 500
     assert episodes.sources[1].endswith("run#1")

@@ -56,6 +56,14 @@ RECORDER_PARAMS = (
     Param("max_duration_s", 0.0, "stop and close the bag after this long, s (0: no limit)",
           0.0, 1e7),
     Param("stats_period_s", 5.0, "log message counts this often, s (0: never)", 0.0, 3600.0),
+    Param("subscribe_last", "",
+          "subscribe this topic only once every topic of subscribe_last_after is subscribed "
+          "(a graph whose first message waits for this subscription then starts with every "
+          "topic recorded)", read_only=True),
+    Param("subscribe_last_after", "", "comma-separated topics subscribed before "
+          "subscribe_last", read_only=True),
+    Param("subscribe_last_timeout_s", 10.0,
+          "subscribe subscribe_last anyway after this long, s", 0.0, 3600.0, read_only=True),
 )
 
 
@@ -75,6 +83,9 @@ class Recorder(Node):
         out = v["output"] or time.strftime("bag_%Y_%m_%d-%H_%M_%S", time.gmtime())
         self._wanted = set(parse_topic_list(v["topics"]))
         self._excluded = set(parse_topic_list(v["exclude_topics"]))
+        last = parse_topic_list(v["subscribe_last"])
+        self._last = last[0] if last else None
+        self._last_after = set(parse_topic_list(v["subscribe_last_after"]))
         self._store = make_typestore()
         try:
             self.writer = BagWriter(out, chunk_size_bytes=v["chunk_size_bytes"],
@@ -104,6 +115,8 @@ class Recorder(Node):
                 continue
             if self._wanted and topic not in self._wanted:
                 continue
+            if topic == self._last and not self._gate_open():
+                continue
             if len(types) != 1:
                 self._skip(topic, f"it has {len(types)} types ({', '.join(types)})")
                 continue
@@ -111,6 +124,17 @@ class Recorder(Node):
             if not pubs:
                 continue                     # wait for a publisher: its QoS goes in the bag
             self._subscribe(topic, types[0], [p.qos_profile for p in pubs])
+
+    def _gate_open(self) -> bool:
+        waited = time.monotonic() - self._started
+        if self._last_after <= set(self._subs):
+            return True
+        if waited >= self._values["subscribe_last_timeout_s"]:
+            missing = ", ".join(sorted(self._last_after - set(self._subs)))
+            self.get_logger().warn(f"subscribing {self._last} without {missing} after "
+                                   f"{waited:.1f} s", once=True)
+            return True
+        return False
 
     def _skip(self, topic: str, why: str) -> None:
         self._skipped.add(topic)

@@ -121,7 +121,15 @@ def main(argv: list[str] | None = None) -> int:
     overrides: dict[str, dict[str, object]] = {"instrument": instrument} if instrument else {}
     rec_files = files + [os.path.join(os.path.dirname(files[0]), "recorder.yaml")]
     if args.record:
-        overrides["recorder"] = {"output": os.path.abspath(args.record)}
+        # The first scan waits for the recorder's photon_scan subscription, and the
+        # recorder subscribes photon_scan last: every topic is recorded from scan 0.
+        first = ["/stage/command", "/tracker/estimate", "/episode/result"]
+        if not args.no_sim_hardware:
+            first += ["/particle/ground_truth", "/episode/event", "/stage/state"]
+            first += ["/clock"] if args.clock_mode == "lockstep" else []
+        overrides["recorder"] = {"output": os.path.abspath(args.record),
+                                 "subscribe_last": "/photon_scan",
+                                 "subscribe_last_after": ",".join(first)}
     if overrides:
         tmp = tempfile.mkdtemp(prefix="dh_graph_")
         extra = write_overrides(os.path.join(tmp, "overrides.yaml"), overrides)
