@@ -33,6 +33,11 @@ def test_library_bags_load_as_the_seeds_own_episodes(tmp_path):
     # a glob and a list of bag directories give the same set
     globbed = load_episodes(str(tmp_path / "d_1um2_per_s" / "seed_*"))
     assert globbed.seeds.tolist() == [3, 4, 5]
+    # the library simulates its seeds as one batch: each bag equals the bag written alone
+    write_episode_bag(tmp_path / "alone", seed=4, config=library_config(1.0, DURATION_S))
+    with BagReader(tmp_path / "d_1um2_per_s" / "seed_000004") as a, \
+            BagReader(tmp_path / "alone") as b:
+        assert [m.data for m in a.messages()] == [m.data for m in b.messages()]
 
 
 def test_reference_run_in_the_bag_is_the_core_runner(tmp_path):

@@ -39,7 +39,7 @@ from dh_tracker_sim.core.config import MotionConfig
 from dh_tracker_sim.core.physics import brownian_trajectory_nm, scan_angles_rad, stage_step_nm
 from dh_tracker_sim.core.validation import ConfigError
 
-from .core.episode import EpisodeConfig, n_scans, run_episodes
+from .core.episode import EpisodeBatch, EpisodeConfig, n_scans, run_episodes
 from .core.recorded import RecordedEpisodes
 from .core.tracker import estimate, next_command_nm
 
@@ -113,6 +113,8 @@ def write_episode_bag(
     episode_index: int = 0,
     first_scan: int = 0,
     frame_id: str = "stage",
+    reference: EpisodeBatch | None = None,
+    reference_index: int = 0,
 ) -> EpisodeBagSummary:
     """Write one episode as a bag directory ``path``.
 
@@ -126,6 +128,10 @@ def write_episode_bag(
             states, estimates, result).
         episode_index, first_scan: the graph's episode counter and the scans before this
             episode (its stamps start at ``first_scan * period``).
+        reference, reference_index: a precomputed ``run_episodes(config, seeds,
+            record=True, stop_on_loss=False)`` batch and this episode's row in it (batching
+            the seeds of a library is much faster than one run per bag); its trajectory is
+            used.
 
     Raises:
         BagError: ``path`` exists.
@@ -134,7 +140,12 @@ def write_episode_bag(
     steps = n_scans(config)
     period_ns = int(round(1e9 / config.scan.rate_hz))
     seeds = np.array([seed], dtype=np.uint64)
-    if trajectory_nm is None:
+    if reference is not None:
+        if reference.trace is None or int(reference.seeds[reference_index]) != int(seed):
+            raise ConfigError(f"reference row {reference_index} is not a recorded run of "
+                              f"seed {seed}")
+        traj = reference.trace.particle_nm[reference_index]
+    elif trajectory_nm is None:
         traj = brownian_trajectory_nm(seeds, steps, config.motion.diffusion_um2_per_s,
                                       config.scan.period_s)[0]
     else:
@@ -176,16 +187,17 @@ def write_episode_bag(
                 put("ground_truth", stamps[k], PS(header=header(stamps[k]),
                                                   point=_point(store, traj[k])))
         else:
-            run = run_episodes(config, seeds, trajectories_nm=traj[None], record=True,
-                               stop_on_loss=False)
+            i = reference_index if reference is not None else 0
+            run = reference if reference is not None else run_episodes(
+                config, seeds, trajectories_nm=traj[None], record=True, stop_on_loss=False)
             tr = run.trace
             assert tr is not None
             angles = scan_angles_rad(config.scan.n_points)
             ctrl = config.controller
-            est = estimate(tr.counts[0], angles, ctrl.min_peak_separation_rad)
+            est = estimate(tr.counts[i], angles, ctrl.min_peak_separation_rad)
             lag_xy, lag_z = config.stage.lag_factors(config.scan.period_s)
-            stage = tr.stage_nm[0]
-            last_state = stage_step_nm(stage[-1], tr.command_nm[0, -1], lag_xy, lag_z,
+            stage = tr.stage_nm[i]
+            last_state = stage_step_nm(stage[-1], tr.command_nm[i, -1], lag_xy, lag_z,
                                        config.stage.travel_xy_nm, config.stage.travel_z_nm)
             states = np.vstack([stage[1:], last_state[None]])
             # The tracker node acts on the centre as it crossed the wire (m), so its
@@ -201,7 +213,7 @@ def write_episode_bag(
                     header=header(ns), scan_index=k, episode_index=episode_index,
                     centre=_point(store, stage[k]), radius=config.scan.scan_radius_nm * _M,
                     angles=np.asarray(angle_list, dtype=np.float64),
-                    counts=tr.counts[0, k].astype(np.uint32),
+                    counts=tr.counts[i, k].astype(np.uint32),
                     dwell_time=config.scan.dwell_time_s))
                 put("ground_truth", ns, PS(header=header(ns), point=_point(store, traj[k])))
                 command = _point(store, commands_nm[k])
@@ -215,15 +227,15 @@ def write_episode_bag(
                 put("stage_state", ns, PS(header=header(ns), point=_point(store, states[k])))
             m = run.metrics
             end_ns = stamps[-1] + period_ns
-            tracking, lost = float(m.tracking_time_s[0]), bool(m.lost[0])
+            tracking, lost = float(m.tracking_time_s[i]), bool(m.lost[i])
             result = T["dh_tracker_msgs/msg/EpisodeResult"](
                 header=header(end_ns), episode_index=episode_index, seed=int(seed),
                 diffusion_coefficient=d_m2, duration=duration, tracking_time=tracking,
-                lost=lost, scans=int(m.tracked_scans[0]),
-                error_xy=float(m.error_xy_nm[0]) * _M, error_xyz=float(m.error_xyz_nm[0]) * _M,
-                mae=np.asarray(m.mae_nm[0], dtype=np.float64) * _M,
-                mean_counts_per_scan=float(m.mean_counts_per_scan[0]),
-                count_rate=float(m.count_rate_kcps[0]) * 1e3)
+                lost=lost, scans=int(m.tracked_scans[i]),
+                error_xy=float(m.error_xy_nm[i]) * _M, error_xyz=float(m.error_xyz_nm[i]) * _M,
+                mae=np.asarray(m.mae_nm[i], dtype=np.float64) * _M,
+                mean_counts_per_scan=float(m.mean_counts_per_scan[i]),
+                count_rate=float(m.count_rate_kcps[i]) * 1e3)
         end_ns = stamps[-1] + period_ns
         put("episode_event", end_ns, event(EVENT_END, end_ns, steps))
         if reference_run:
@@ -437,19 +449,26 @@ def library_config(diffusion_um2_per_s: float, duration_s: float,
 
 def write_library(out: str | Path, seeds: Sequence[int], diffusion_um2_per_s: Sequence[float],
                   duration_s: float, *, base: EpisodeConfig | None = None,
-                  reference_run: bool = True,
+                  reference_run: bool = True, batch_size: int = 32,
                   progress: Any = None) -> list[EpisodeBagSummary]:
     """One bag per (D, seed): ``out/d_<D>um2_per_s/seed_<seed>``; ``load_episodes`` on a
-    ``d_*`` directory gives that D's set."""
+    ``d_*`` directory gives that D's set. The reference runs of ``batch_size`` seeds are
+    simulated together (batch-first core), then written one bag each."""
     out = Path(out)
     written = []
+    seeds = [int(x) for x in seeds]
     total = len(seeds) * len(diffusion_um2_per_s)
     for d in diffusion_um2_per_s:
         config = library_config(d, duration_s, base)
-        for seed in seeds:
-            path = out / f"d_{d:g}um2_per_s" / f"seed_{int(seed):06d}"
-            written.append(write_episode_bag(path, seed=int(seed), config=config,
-                                             reference_run=reference_run))
-            if progress is not None:
-                progress(len(written), total, written[-1])
+        for start in range(0, len(seeds), batch_size):
+            chunk = seeds[start:start + batch_size]
+            run = run_episodes(config, np.array(chunk, dtype=np.uint64), record=True,
+                               stop_on_loss=False) if reference_run else None
+            for row, seed in enumerate(chunk):
+                path = out / f"d_{d:g}um2_per_s" / f"seed_{seed:06d}"
+                written.append(write_episode_bag(path, seed=seed, config=config,
+                                                 reference_run=reference_run, reference=run,
+                                                 reference_index=row))
+                if progress is not None:
+                    progress(len(written), total, written[-1])
     return written
