@@ -12,6 +12,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/TrackerEstimate.msg"
   "msg/EpisodeResult.msg"
   "msg/EpisodeEvent.msg"
+  "msg/TuningProgress.msg"
   DEPENDENCIES builtin_interfaces std_msgs geometry_msgs
 )
 

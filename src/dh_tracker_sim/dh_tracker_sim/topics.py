@@ -9,6 +9,7 @@
 | particle/ground_truth  | geometry_msgs/PointStamped    | instrument (sim) -> supervisor | LOOP |
 | episode/event          | dh_tracker_msgs/EpisodeEvent  | instrument (sim) -> supervisor | EVENTS |
 | episode/result         | dh_tracker_msgs/EpisodeResult | supervisor -> (launcher, bags) | EVENTS |
+| tuner/progress         | dh_tracker_msgs/TuningProgress | tuner -> (monitors)           | EVENTS |
 
 LOOP: reliable, keep last 1000, volatile. Lockstep needs every message (a lost scan would
 stall the loop until the re-send timeout); on loopback reliability costs little. A reliable
@@ -36,6 +37,7 @@ __all__ = [
     "STAGE_STATE",
     "STATE_QOS",
     "TRACKER_ESTIMATE",
+    "TUNER_PROGRESS",
 ]
 
 PHOTON_SCAN = "photon_scan"
@@ -46,6 +48,7 @@ GROUND_TRUTH = "particle/ground_truth"
 EPISODE_EVENT = "episode/event"
 EPISODE_RESULT = "episode/result"
 END_EPISODE_SERVICE = "instrument/end_episode"
+TUNER_PROGRESS = "tuner/progress"
 
 LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE,

@@ -23,6 +23,7 @@ import json
 import math
 import os
 import tempfile
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,7 +33,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize
 
-from dh_tracker_sim.core.physics import brownian_trajectory_nm
 from dh_tracker_sim.core.validation import ConfigError, check_int_range, check_range
 
 from .episode import EpisodeConfig, n_scans
@@ -43,16 +43,21 @@ from .evaluator import (
     config_to_theta,
     evaluate_batch,
 )
+from .parallel import EpisodeSet, ParallelEvaluator, TuningInterruptedError
+from .recorded import RecordedEpisodes
 
 __all__ = [
     "PAPER_BOUNDS",
     "PAPER_INTEGRALITY",
+    "PHASES",
     "PsoIteration",
     "PsoResult",
     "RefineResult",
     "TuneAttempt",
     "TuneConfig",
+    "TuneProgress",
     "TuneResult",
+    "TuningInterruptedError",
     "ValidationResult",
     "minimize_pso",
     "objective_j",
@@ -164,6 +169,7 @@ class PsoResult:
         message: why it stopped.
         history: best objective after each iteration, shape ``(nit,)``.
         resumed_at: iteration the run was resumed from (0 for a fresh run).
+        x_history: best position after each iteration, shape ``(nit, D)``.
     """
 
     x: Array
@@ -174,6 +180,7 @@ class PsoResult:
     message: str
     history: Array
     resumed_at: int = 0
+    x_history: Array = field(default_factory=lambda: np.zeros((0, 0)))
 
 
 @dataclass(frozen=True)
@@ -208,6 +215,7 @@ class _SwarmState:
     nfev: int
     history: list[float]
     collapsed: bool = False
+    x_history: list[list[float]] = field(default_factory=list)
 
 
 # --------------------------------------------------------------------------- checkpoint
@@ -274,6 +282,7 @@ def _save_checkpoint(path: Path, problem: dict[str, Any], state: _SwarmState,
         "gbest_x": state.gbest_x.tolist(),
         "gbest_f": state.gbest_f,
         "history": list(state.history),
+        "x_history": state.x_history,
         "rng": _rng_state(rng),
     }
     # Python's json writes floats with repr (exact round trip) and inf as Infinity.
@@ -307,6 +316,7 @@ def _load_checkpoint(path: Path,
         nfev=int(data["nfev"]),
         history=[float(v) for v in data["history"]],
         collapsed=bool(data["collapsed"]),
+        x_history=[[float(v) for v in x] for x in data.get("x_history", [])],
     )
     return state, _restore_rng(data["rng"])
 
@@ -449,6 +459,7 @@ def minimize_pso(
             state.gbest_f = float(state.pbest_f[best])
             state.gbest_x = state.pbest_x[best].copy()
         state.history.append(state.gbest_f)
+        state.x_history.append(state.gbest_x.tolist())
         state.nit += 1
 
         r1 = gen.random((swarm_size, dim))
@@ -479,7 +490,8 @@ def minimize_pso(
         success, message = False, "Maximum number of iterations reached."
     return PsoResult(x=state.gbest_x.copy(), fun=float(state.gbest_f), nit=state.nit,
                      nfev=state.nfev, success=success, message=message,
-                     history=np.asarray(state.history, dtype=float), resumed_at=resumed_at)
+                     history=np.asarray(state.history, dtype=float), resumed_at=resumed_at,
+                     x_history=np.asarray(state.x_history, dtype=float).reshape(-1, dim))
 
 
 # --------------------------------------------------------------------------- refinement
@@ -609,7 +621,11 @@ class TuneConfig:
         refine: run the local refinement after each PSO.
         refine_method, refine_maxfev: :func:`refine` settings.
         pso_seed: seed of the PSO's random numbers (attempt i uses ``[pso_seed, i]``).
-        backend: Poisson sampler of the evaluator (``"auto"``, ``"numpy"``, ``"numba"``).
+        backend: evaluator backend, passed to ``evaluate_batch`` unchanged (``"auto"``,
+            ``"numpy"``, ``"numba"``, ...); :func:`tune` checks it before it starts.
+
+    ``n_train_episodes``, ``train_seed_start``, ``n_val_episodes`` and ``val_seed_start``
+    describe the simulated episodes :func:`tune` uses when it is given no recorded ones.
     """
 
     alpha: float = 0.01
@@ -687,9 +703,9 @@ class TuneConfig:
                               "'Powell' or 'L-BFGS-B'")
         check_int_range("refine_maxfev", self.refine_maxfev, 1, 10**7)
         check_int_range("pso_seed", self.pso_seed, 0, 2**62)
-        if self.backend not in ("auto", "numpy", "numba"):
-            raise ConfigError(f"backend = {self.backend!r} is invalid; expected 'auto', "
-                              "'numpy' or 'numba'")
+        if not isinstance(self.backend, str) or not self.backend:
+            raise ConfigError(f"backend = {self.backend!r} is invalid; expected the name of "
+                              "an evaluator backend ('auto', 'numpy', 'numba', ...)")
 
     def validation_time_s(self, diffusion_um2_per_s: float) -> float:
         """t_val: the configured value, else 9 s for D <= t_val_d_split, else 1 s."""
@@ -734,7 +750,7 @@ def objective_j(tracking_time_s: ArrayLike, mean_counts: ArrayLike, alpha: float
 
 @dataclass(frozen=True)
 class ValidationResult:
-    """Validation of one Theta on fresh seeds (Algorithm 1, step B).
+    """Validation of one Theta on fresh episodes (Algorithm 1, step B).
 
     Attributes:
         rho: success rate, the fraction of episodes with T_track > t_val.
@@ -752,18 +768,64 @@ class ValidationResult:
     mae_nm: Array
     tracking_time_s: Array
 
+    def to_json(self) -> dict[str, Any]:
+        """The fields as JSON values (floats exact; NaN as NaN)."""
+        return {"rho": self.rho, "t_val_s": self.t_val_s,
+                "mean_tracking_time_s": self.mean_tracking_time_s,
+                "mean_counts_per_scan": self.mean_counts_per_scan,
+                "mae_nm": self.mae_nm.tolist(), "tracking_time_s": self.tracking_time_s.tolist()}
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> ValidationResult:
+        return cls(float(data["rho"]), float(data["t_val_s"]),
+                   float(data["mean_tracking_time_s"]), float(data["mean_counts_per_scan"]),
+                   np.asarray(data["mae_nm"], dtype=float),
+                   np.asarray(data["tracking_time_s"], dtype=float))
+
+
+#: Evaluator interface: the signature of :func:`evaluate_batch`.
+Evaluator = Callable[..., BatchEvaluation]
+
+
+def _call_evaluator(evaluator: Evaluator | None, theta: Array, episodes: EpisodeSet
+                    ) -> BatchEvaluation:
+    if evaluator is None:
+        return episodes.evaluate(theta, slice(None))
+    if isinstance(evaluator, ParallelEvaluator):
+        return evaluator.evaluate(theta, episodes)
+    return evaluator(theta, episodes.base, episodes.seeds, episodes.trajectories_nm,
+                     geometry_reading=episodes.geometry_reading, backend=episodes.backend)
+
+
+def _validation_scans(base: EpisodeConfig, t_val_s: float) -> int:
+    """Scans of a validation episode: t_val plus one scan."""
+    return n_scans(dataclasses.replace(base, duration_s=float(t_val_s) + base.scan.period_s))
+
 
 def validate_theta(theta: ArrayLike, base: EpisodeConfig, seeds: ArrayLike, t_val_s: float, *,
-                   geometry_reading: str = "swapped", backend: str = "auto") -> ValidationResult:
+                   trajectories_nm: ArrayLike | None = None, geometry_reading: str = "swapped",
+                   backend: str = "auto", evaluator: Evaluator | None = None
+                   ) -> ValidationResult:
     """Run Theta on validation episodes long enough to tell T_track > t_val.
 
     The episodes last t_val plus one scan; an episode succeeds when it tracked more than
     round(t_val * rate) scans, i.e. T_track > t_val on the scan grid (no float ties).
+
+    Args:
+        theta: ``(5,)``.
+        base: every other setting (its duration is replaced by t_val + one scan).
+        seeds: ``(N_s,)`` validation seeds.
+        t_val_s: t_val, s.
+        trajectories_nm: recorded trajectories, ``(N_s, >= K_val, 3)`` nm, or None for the
+            seeds' own Brownian motion.
+        geometry_reading, backend: as for :func:`evaluate_batch`.
+        evaluator: :func:`evaluate_batch` (None) or a drop-in such as a
+            :class:`~dh_tracker_control.core.parallel.ParallelEvaluator`.
     """
     period = base.scan.period_s
     val_base = dataclasses.replace(base, duration_s=float(t_val_s) + period)
-    ev = evaluate_batch(np.asarray(theta, dtype=float)[None, :], val_base, seeds,
-                        geometry_reading=geometry_reading, backend=backend)
+    episodes = EpisodeSet.make(val_base, seeds, trajectories_nm, geometry_reading, backend)
+    ev = _call_evaluator(evaluator, np.asarray(theta, dtype=float)[None, :], episodes)
     m = ev.metrics
     needed = round(float(t_val_s) * base.scan.rate_hz)
     with np.errstate(all="ignore"):
@@ -787,7 +849,8 @@ class TuneAttempt:
         refined: the refinement result (None if disabled).
         theta: the attempt's Theta*, shape ``(5,)``.
         j: J(Theta*) on the training episodes, s.
-        validation: the validation on fresh seeds.
+        validation: the validation on fresh episodes.
+        theta_history: the best Theta after each PSO iteration, ``(nit, 5)``.
     """
 
     attempt: int
@@ -796,11 +859,17 @@ class TuneAttempt:
     theta: Array
     j: float
     validation: ValidationResult
+    theta_history: Array = field(default_factory=lambda: np.zeros((0, len(THETA_NAMES))))
 
     @property
     def j_history(self) -> Array:
         """Best J after each PSO iteration, s."""
         return -self.pso.history
+
+    @property
+    def evaluations(self) -> int:
+        """Theta vectors evaluated: swarm particles, refinement points, the validation."""
+        return self.pso.nfev + (0 if self.refined is None else self.refined.nfev) + 1
 
 
 @dataclass(frozen=True)
@@ -815,7 +884,11 @@ class TuneResult:
         success: rho >= rho*.
         attempts: every attempt, in order (the history).
         config: the settings used.
-        evaluations: closed-loop batch evaluations run (swarm and single-point calls).
+        evaluations: Theta vectors evaluated over all attempts (each on every training
+            episode; a validation counts once). The same for a resumed run.
+        theta_named: Theta* by :data:`THETA_NAMES`.
+        best_attempt: index of the attempt returned.
+        n_train_episodes, n_val_episodes: episodes used.
     """
 
     theta: Array
@@ -829,94 +902,322 @@ class TuneResult:
     config: TuneConfig
     evaluations: int = 0
     theta_named: dict[str, float] = field(default_factory=dict)
+    best_attempt: int = 0
+    n_train_episodes: int = 0
+    n_val_episodes: int = 0
+
+
+#: Phases of a tuning run, in the order of :class:`TuneProgress` (and TuningProgress.msg).
+PHASES: tuple[str, ...] = ("PSO", "REFINE", "VALIDATE", "DONE")
+
+
+@dataclass(frozen=True)
+class TuneProgress:
+    """What the callback of :func:`tune` receives.
+
+    Attributes:
+        phase: one of :data:`PHASES`.
+        attempt: 0 for the first run, i for the i-th restart.
+        iteration: PSO iterations done in this attempt (REFINE: refinement evaluations).
+        max_iter: the PSO's iteration budget.
+        best_j: best J of this attempt so far (DONE: the result's), s.
+        best_theta: the Theta of ``best_j``, ``(5,)``.
+        rho: validation success rate, NaN until this attempt is validated (DONE: the
+            result's).
+        evaluations: Theta vectors evaluated so far, over all attempts.
+        elapsed_s: wall time since :func:`tune` was called, s.
+        pso: the PSO iteration (phase PSO), else None.
+    """
+
+    phase: str
+    attempt: int
+    iteration: int
+    max_iter: int
+    best_j: float
+    best_theta: Array
+    rho: float
+    evaluations: int
+    elapsed_s: float
+    pso: PsoIteration | None = None
+
+
+class _RefineLog:
+    """The refinement's evaluations, appended to a JSON-lines file as they happen.
+
+    Refinement is deterministic (fixed episodes, deterministic method), so after an
+    interruption the rerun asks for the same points in the same order; the logged values
+    are replayed without evaluating and the refinement continues where it stopped.
+    """
+
+    def __init__(self, path: Path | None, key: str, resume: bool) -> None:
+        self.path = path
+        self.values: dict[tuple[float, ...], float] = {}
+        if path is None:
+            return
+        if resume and path.exists():
+            lines = path.read_text().splitlines()
+            header = json.loads(lines[0]) if lines else {}
+            if header.get("key") != key:
+                raise ValueError(f"refinement log {str(path)!r} was written for another "
+                                 f"problem (checkpoint_key {header.get('key')!r}, here "
+                                 f"{key!r}); delete it or pass resume=False")
+            for line in lines[1:]:
+                try:
+                    entry = json.loads(line)
+                except json.JSONDecodeError:
+                    break          # a line cut by the interruption: evaluated again
+                self.values[tuple(float(v) for v in entry["x"])] = float(entry["f"])
+        else:
+            _write_atomic(path, json.dumps({"key": key}) + "\n")
+
+    def get(self, x: Array) -> float | None:
+        return self.values.get(tuple(float(v) for v in x))
+
+    def add(self, x: Array, value: float) -> None:
+        self.values[tuple(float(v) for v in x)] = value
+        if self.path is not None:
+            with open(self.path, "a") as handle:
+                handle.write(json.dumps({"x": [float(v) for v in x], "f": value}) + "\n")
+                handle.flush()
+                os.fsync(handle.fileno())
+
+
+def _save_attempt(path: Path, key: str, refined: RefineResult | None, theta: Array, j: float,
+                  validation: ValidationResult) -> None:
+    data = {"key": key, "theta": theta.tolist(), "j": j, "validation": validation.to_json(),
+            "refined": None if refined is None else {
+                "x": refined.x.tolist(), "fun": refined.fun, "fun0": refined.fun0,
+                "nfev": refined.nfev, "success": refined.success, "message": refined.message,
+                "improved": refined.improved}}
+    _write_atomic(path, json.dumps(data))
+
+
+def _load_attempt(path: Path, key: str
+                  ) -> tuple[RefineResult | None, Array, float, ValidationResult] | None:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"attempt record {str(path)!r} cannot be read: {exc}") from exc
+    if data.get("key") != key:
+        raise ValueError(f"attempt record {str(path)!r} was written for another problem "
+                         f"(checkpoint_key {data.get('key')!r}, here {key!r}); delete it or "
+                         "pass resume=False")
+    r = data["refined"]
+    refined = None if r is None else RefineResult(
+        np.asarray(r["x"], dtype=float), float(r["fun"]), float(r["fun0"]), int(r["nfev"]),
+        bool(r["success"]), str(r["message"]), bool(r["improved"]))
+    return (refined, np.asarray(data["theta"], dtype=float), float(data["j"]),
+            ValidationResult.from_json(data["validation"]))
+
+
+def _check_episodes(name: str, episodes: RecordedEpisodes, base: EpisodeConfig,
+                    scans: int, what: str) -> None:
+    d_base = base.motion.diffusion_um2_per_s
+    if not math.isclose(episodes.diffusion_um2_per_s, d_base, rel_tol=1e-9, abs_tol=1e-12):
+        raise ConfigError(f"{name} episodes have D = {episodes.diffusion_um2_per_s:g} um^2/s "
+                          f"but the tuning is for D = {d_base:g} um^2/s; expected episodes "
+                          "of the tuned D")
+    if not math.isclose(episodes.rate_hz, base.scan.rate_hz, rel_tol=1e-12):
+        raise ConfigError(f"{name} episodes were sampled at {episodes.rate_hz:g} Hz but the "
+                          f"tracker runs at {base.scan.rate_hz:g} Hz; expected the same rate")
+    if episodes.n_scans < scans:
+        raise ConfigError(f"{name} episodes last {episodes.duration_s:g} s ({episodes.n_scans} "
+                          f"scans) but {what} needs {scans} scans; expected longer episodes")
 
 
 def tune(
     base: EpisodeConfig,
     config: TuneConfig | None = None,
     *,
+    train: RecordedEpisodes | None = None,
+    validation: RecordedEpisodes | None = None,
+    evaluator: Evaluator | None = None,
     checkpoint_dir: str | os.PathLike[str] | None = None,
     resume: bool = True,
-    callback: Callable[[int, PsoIteration], Any] | None = None,
+    callback: Callable[[TuneProgress], Any] | None = None,
 ) -> TuneResult:
     """Algorithm 1: robust PSO of Theta for the base configuration's D.
 
-    (A) PSO on -J over the training episodes S_opt (their trajectories are computed once),
-    then :func:`refine` with the same episodes; (B) validation of Theta* on the fresh seeds
-    S_val; restart (A) with new PSO random numbers while rho < rho*, at most R_max times;
-    (C) the attempt with the highest rho (ties: highest J) is returned.
+    (A) PSO on -J over the training episodes S_opt, then :func:`refine` with the same
+    episodes; (B) validation of Theta* on fresh episodes S_val; restart (A) with new PSO
+    random numbers while rho < rho*, at most R_max times; (C) the attempt with the highest
+    rho (ties: highest J) is returned.
 
     Args:
         base: everything except Theta; its ``duration_s`` is the training episode length
             (the paper optimised over 9 s) and its D sets the automatic t_val.
         config: :class:`TuneConfig` (defaults: the paper's settings).
-        checkpoint_dir: directory for one PSO checkpoint per attempt
-            (``pso_attempt<i>.json``); an interrupted tuning resumes from them.
-        resume: continue from existing checkpoints.
-        callback: called as ``callback(attempt, PsoIteration)`` after every PSO iteration;
-            a true return value stops that PSO.
+        train: the training episodes (all of them are used; their first
+            ``n_scans(base)`` scans); default: the seeds' own Brownian motion for
+            ``config.train_seeds``. Their D and rate must be the base configuration's.
+        validation: the validation episodes, at least t_val + one scan long, no seed shared
+            with ``train``; default: ``config.val_seeds`` simulated for t_val + one scan.
+        evaluator: :func:`evaluate_batch` (None: in this thread) or a drop-in with its
+            signature, e.g. :class:`~dh_tracker_control.core.parallel.ParallelEvaluator`
+            over a process pool or a Dask cluster (the same result).
+        checkpoint_dir: directory for the PSO state of each attempt (``pso_attempt<i>.json``,
+            written every iteration), the refinement's evaluations
+            (``refine_attempt<i>.jsonl``) and each finished attempt (``attempt<i>.json``);
+            an interrupted tuning resumes from them to the identical result.
+        resume: continue from existing checkpoints (False: start over, overwriting them).
+        callback: called with a :class:`TuneProgress` after every PSO iteration, every
+            refinement evaluation, each validation and at the end; a true return value
+            stops the tuning: :class:`~dh_tracker_control.core.parallel.TuningInterruptedError` is
+            raised, the checkpoints up to that point are kept.
 
     Returns:
         :class:`TuneResult`.
+
+    Raises:
+        ConfigError: episodes of another D or rate, too short, or validation episodes
+            sharing seeds with the training episodes.
+        ValueError: an unknown backend, or checkpoints of another problem.
+        TuningInterruptedError: the callback asked to stop.
     """
+    started = time.monotonic()
     cfg = TuneConfig() if config is None else config
     low = np.array([b[0] for b in cfg.bounds])
     high = np.array([b[1] for b in cfg.bounds])
-    train_seeds = cfg.train_seeds
-    period = base.scan.period_s
+    d_um2 = base.motion.diffusion_um2_per_s
+    rate = base.scan.rate_hz
     steps = n_scans(base)
-    train_traj = brownian_trajectory_nm(train_seeds, steps, base.motion.diffusion_um2_per_s,
-                                        period)
-    counter = {"evaluations": 0}
+    t_val = cfg.validation_time_s(d_um2)
+    val_steps = _validation_scans(base, t_val)
+    if train is None:
+        train = RecordedEpisodes.simulate(cfg.train_seeds, d_um2, steps, rate)
+    if validation is None:
+        validation = RecordedEpisodes.simulate(cfg.val_seeds, d_um2, val_steps, rate)
+    _check_episodes("training", train, base, steps,
+                    f"a training episode of {base.duration_s:g} s")
+    _check_episodes("validation", validation, base, val_steps,
+                    f"validation with t_val = {t_val:g} s (t_val + one scan)")
+    if train.n_episodes < 1 + cfg.std_ddof:
+        raise ConfigError(f"{train.n_episodes} training episode(s); expected at least "
+                          f"{1 + cfg.std_ddof} for Std(T_track) with ddof = {cfg.std_ddof}")
+    shared = np.intersect1d(train.seeds, validation.seeds)
+    if shared.size:
+        raise ConfigError(f"validation episodes share seeds {shared[:5].tolist()} with the "
+                          "training episodes; expected fresh episodes for validation")
 
-    def evaluate(theta: Array) -> BatchEvaluation:
-        counter["evaluations"] += 1
-        return evaluate_batch(theta, base, train_seeds, train_traj,
-                              geometry_reading=cfg.geometry_reading, backend=cfg.backend)
+    train_set = EpisodeSet.make(base, train.seeds, train.trajectories_nm[:, :steps],
+                                cfg.geometry_reading, cfg.backend)
+    val_base = dataclasses.replace(base, duration_s=float(t_val) + base.scan.period_s)
+    val_set = EpisodeSet.make(val_base, validation.seeds,
+                              validation.trajectories_nm[:, :val_steps], cfg.geometry_reading,
+                              cfg.backend)
+    base_theta = np.clip(config_to_theta(base, cfg.geometry_reading), low, high)
+    # Check the backend (and Theta's mapping) here, on one scan, before any worker starts.
+    one_scan = dataclasses.replace(base, duration_s=base.scan.period_s)
+    evaluate_batch(base_theta[None, :], one_scan, train.seeds[:1],
+                   train.trajectories_nm[:1, :1], geometry_reading=cfg.geometry_reading,
+                   backend=cfg.backend)
 
     def neg_j(theta: Array) -> Array:
-        ev = evaluate(theta)
+        ev = _call_evaluator(evaluator, theta, train_set)
         return -objective_j(ev.grid("tracking_time_s"), ev.grid("mean_counts_per_scan"),
                             cfg.alpha, cfg.lambda_std, cfg.std_ddof)
 
-    def neg_j_scalar(theta: Array) -> float:
-        return float(neg_j(np.asarray(theta, dtype=float)[None, :])[0])
-
-    base_theta = np.clip(config_to_theta(base, cfg.geometry_reading), low, high)
-    t_val = cfg.validation_time_s(base.motion.diffusion_um2_per_s)
     ckpt_dir = Path(checkpoint_dir) if checkpoint_dir is not None else None
-    # The objective is fixed by the base configuration and the settings: their repr (all
-    # frozen dataclasses of numbers and strings) identifies a checkpoint's problem.
-    key = hashlib.sha256(repr((base, cfg)).encode()).hexdigest()[:16]
+    # The objective is fixed by the base configuration, the settings (less the backend,
+    # which gives the same counts) and the episodes: together they identify a checkpoint.
+    cfg_key = dataclasses.replace(cfg, backend="auto")
+    key = hashlib.sha256(repr((base, cfg_key)).encode() + train_set.key.encode()
+                         ).hexdigest()[:16]
+    val_key = hashlib.sha256((key + val_set.key).encode()).hexdigest()[:16]
     attempts: list[TuneAttempt] = []
+
+    def report(progress: TuneProgress) -> None:
+        if callback is not None and callback(progress):
+            raise TuningInterruptedError(
+                f"tuning stopped on request in attempt {progress.attempt}, phase "
+                f"{progress.phase}, iteration {progress.iteration}"
+                + (f"; checkpoints in {str(ckpt_dir)!r}" if ckpt_dir else ""))
+
     for attempt in range(cfg.max_restarts + 1):
-        pso_callback = None if callback is None else (lambda info, a=attempt: callback(a, info))
+        done_before = sum(a.evaluations for a in attempts)
+        stop = {"requested": False}
+
+        def on_iteration(info: PsoIteration, a: int = attempt, before: int = done_before,
+                         flag: dict = stop) -> bool:
+            try:
+                report(TuneProgress("PSO", a, info.nit, cfg.max_iter, -info.fun, info.x.copy(),
+                                    math.nan, before + info.nit * cfg.swarm_size,
+                                    time.monotonic() - started, info))
+            except TuningInterruptedError:
+                flag["requested"] = True
+                return True
+            return False
+
+        pso_path = None if ckpt_dir is None else ckpt_dir / f"pso_attempt{attempt}.json"
         pso = minimize_pso(
             neg_j, cfg.bounds, integrality=cfg.integrality, swarm_size=cfg.swarm_size,
             max_iter=cfg.max_iter, rng=np.random.default_rng([cfg.pso_seed, attempt]),
-            callback=pso_callback, inertia=cfg.inertia, cognitive=cfg.cognitive,
+            callback=on_iteration, inertia=cfg.inertia, cognitive=cfg.cognitive,
             social=cfg.social, max_velocity=cfg.max_velocity, velocity_tol=cfg.velocity_tol,
             x0=base_theta if cfg.seed_swarm_with_base and attempt == 0 else None,
-            checkpoint=None if ckpt_dir is None else ckpt_dir / f"pso_attempt{attempt}.json",
-            resume=resume, checkpoint_key=f"{key}/attempt{attempt}")
-        theta, j = pso.x.copy(), -pso.fun
-        refined = None
-        if cfg.refine:
-            refined = refine(neg_j_scalar, theta, cfg.bounds, cfg.integrality,
-                             method=cfg.refine_method, maxfev=cfg.refine_maxfev)
-            theta, j = refined.x.copy(), -refined.fun
-        validation = validate_theta(theta, base, cfg.val_seeds, t_val,
-                                    geometry_reading=cfg.geometry_reading, backend=cfg.backend)
-        counter["evaluations"] += 1
-        attempts.append(TuneAttempt(attempt, pso, refined, theta, float(j), validation))
-        if validation.rho >= cfg.rho_star:
-            break
-    best = max(attempts, key=lambda a: (a.validation.rho, a.j))
-    v = best.validation
-    return TuneResult(
-        theta=best.theta.copy(), j=best.j, rho=v.rho, mean_tracking_time_s=v.mean_tracking_time_s,
-        mean_counts_per_scan=v.mean_counts_per_scan, mae_nm=v.mae_nm.copy(),
-        success=v.rho >= cfg.rho_star, attempts=tuple(attempts), config=cfg,
-        evaluations=counter["evaluations"],
-        theta_named=dict(zip(THETA_NAMES, (float(x) for x in best.theta), strict=True)))
+            checkpoint=pso_path, resume=resume, checkpoint_key=f"{key}/attempt{attempt}")
+        if stop["requested"]:
+            raise TuningInterruptedError(
+                f"tuning stopped on request in attempt {attempt} after PSO iteration "
+                f"{pso.nit}" + (f"; checkpoints in {str(ckpt_dir)!r}" if ckpt_dir else ""))
+        theta_history = pso.x_history
+        record = None if ckpt_dir is None else ckpt_dir / f"attempt{attempt}.json"
+        loaded = _load_attempt(record, val_key) if record is not None and resume \
+            and record.exists() else None
+        if loaded is not None:
+            refined, theta, j, val_result = loaded
+        else:
+            theta, j = pso.x.copy(), -pso.fun
+            refined = None
+            if cfg.refine:
+                log = _RefineLog(None if ckpt_dir is None
+                                 else ckpt_dir / f"refine_attempt{attempt}.jsonl",
+                                 f"{key}/attempt{attempt}", resume)
+                best = {"x": theta.copy(), "j": j, "n": 0}
 
+                def neg_j_scalar(x: Array, a: int = attempt, before: int = done_before,
+                                 pso_nfev: int = pso.nfev, log: _RefineLog = log,
+                                 best: dict = best) -> float:
+                    value = log.get(x)
+                    if value is None:
+                        value = float(neg_j(np.asarray(x, dtype=float)[None, :])[0])
+                        log.add(x, value)
+                    best["n"] += 1
+                    if -value > best["j"]:
+                        best["x"], best["j"] = np.asarray(x, dtype=float).copy(), -value
+                    report(TuneProgress("REFINE", a, best["n"], cfg.max_iter, best["j"],
+                                        best["x"].copy(), math.nan, before + pso_nfev + best["n"],
+                                        time.monotonic() - started))
+                    return value
+
+                refined = refine(neg_j_scalar, theta, cfg.bounds, cfg.integrality,
+                                 method=cfg.refine_method, maxfev=cfg.refine_maxfev)
+                theta, j = refined.x.copy(), -refined.fun
+            val_result = validate_theta(theta, base, validation.seeds, t_val,
+                                        trajectories_nm=val_set.trajectories_nm,
+                                        geometry_reading=cfg.geometry_reading,
+                                        backend=cfg.backend, evaluator=evaluator)
+            if record is not None:
+                _save_attempt(record, val_key, refined, theta, float(j), val_result)
+        result = TuneAttempt(attempt, pso, refined, theta, float(j), val_result, theta_history)
+        attempts.append(result)
+        report(TuneProgress("VALIDATE", attempt, pso.nit, cfg.max_iter, float(j), theta.copy(),
+                            val_result.rho, done_before + result.evaluations,
+                            time.monotonic() - started))
+        if val_result.rho >= cfg.rho_star:
+            break
+    best_attempt = max(attempts, key=lambda a: (a.validation.rho, a.j))
+    v = best_attempt.validation
+    out = TuneResult(
+        theta=best_attempt.theta.copy(), j=best_attempt.j, rho=v.rho,
+        mean_tracking_time_s=v.mean_tracking_time_s, mean_counts_per_scan=v.mean_counts_per_scan,
+        mae_nm=v.mae_nm.copy(), success=v.rho >= cfg.rho_star, attempts=tuple(attempts),
+        config=cfg, evaluations=sum(a.evaluations for a in attempts),
+        theta_named=dict(zip(THETA_NAMES, (float(x) for x in best_attempt.theta), strict=True)),
+        best_attempt=best_attempt.attempt, n_train_episodes=train.n_episodes,
+        n_val_episodes=validation.n_episodes)
+    if callback is not None:      # the run is complete: a stop request changes nothing
+        callback(TuneProgress("DONE", best_attempt.attempt, best_attempt.pso.nit, cfg.max_iter,
+                              out.j, out.theta.copy(), out.rho, out.evaluations,
+                              time.monotonic() - started))
+    return out
