@@ -30,6 +30,8 @@ setup(
             f"graph = {PACKAGE}.graph:main",
             f"run_episode = {PACKAGE}.run_episode:main",
             f"episode_library = {PACKAGE}.episode_library:main",
+            f"tune = {PACKAGE}.tune:main",
+            f"tuner = {PACKAGE}.tuner_node:main",
         ],
     },
 )

@@ -138,6 +138,15 @@ def _limit_threads() -> None:
         pass
 
 
+def _pool_worker_init() -> None:
+    """Worker of our process pool: one thread; Ctrl-C is the caller's (which shuts the pool
+    down), so a terminal's SIGINT does not kill the workers mid-block."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _limit_threads()
+
+
 def _run_block(key: str, data: EpisodeSet | None, theta: NDArray[np.float64], start: int,
                stop: int, caller_pid: int) -> BatchEvaluation | str:
     """Worker side: evaluate one block, or answer ``_MISSING`` if the set is not cached."""
@@ -315,7 +324,7 @@ def make_executor(kind: str = "process", *, workers: int | None = None,
 
         pool = cf.ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1,
                                       mp_context=multiprocessing.get_context("spawn"),
-                                      initializer=_limit_threads)
+                                      initializer=_pool_worker_init)
         try:
             yield pool
         finally:
