@@ -4,6 +4,7 @@
 #   make build   colcon build of every package under src/ (skipped if unchanged)
 #   make test    build, then pytest and ruff
 #   make run     build, then one closed-loop episode
+#   make tune-demo  build, then episode bags -> PSO tuning -> the graph with the tuned params
 #   make clean   remove build/ install/ log/ (keeps .venv)
 
 SHELL := bash
@@ -27,7 +28,7 @@ SRC_FILES := $(shell find src -type f \
 	-not -path '*.egg-info/*' -not -name '*.pyc' -not -name '*~' \
 	-not -name '.*.swp' 2>/dev/null | LC_ALL=C sort)
 
-.PHONY: venv build test run run-reference clean distclean FORCE
+.PHONY: venv build test run run-reference tune-demo clean distclean FORCE
 
 venv: $(VENV_STAMP)
 
@@ -67,6 +68,21 @@ run: build
 # One process, no ROS graph: the reference runner.
 run-reference: build
 	. ./env.sh && python -m dh_tracker_control.run_episode --duration-s 10
+
+# A small tuning end to end (~1-2 min on 2 cores): 6 recorded episodes of 1 s (bags) ->
+# tune (swarm 8, 5 iterations, 20 validation episodes of t_val = 1 s) -> the graph in
+# lockstep for 3 s with the tuned params file. Outputs in build/tune-demo/.
+TUNE_DEMO := build/tune-demo
+CONTROL_BIN := install/dh_tracker_control/lib/dh_tracker_control
+tune-demo: build
+	rm -rf $(TUNE_DEMO)
+	. ./env.sh && $(CONTROL_BIN)/episode_library --out $(TUNE_DEMO)/episodes --episodes 6 \
+	  --duration-s 1 --diffusion-um2-per-s 1 --no-reference-run
+	. ./env.sh && $(CONTROL_BIN)/tune --episodes $(TUNE_DEMO)/episodes/d_1um2_per_s \
+	  --output-dir $(TUNE_DEMO)/tuning --swarm-size 8 --max-iter 5 --max-restarts 0 \
+	  --n-val-episodes 20 --t-val-s 1 --refine-maxfev 20
+	. ./env.sh && $(CONTROL_BIN)/graph --clock-mode lockstep --duration-s 3 \
+	  --params-file $(TUNE_DEMO)/tuning/tuned_params.yaml
 
 clean:
 	rm -rf build install log

@@ -86,6 +86,14 @@ def test_process_pool_equals_serial(serial, serial_one):
         run_both(evaluator, serial, serial_one)
 
 
+def test_process_pool_with_the_default_backend_equals_serial(serial):
+    # "auto" is numba where installed: the workers compile and run it single-threaded.
+    with make_executor("process", workers=2) as pool:
+        for _ in range(2):
+            assert_same(ParallelEvaluator(pool)(THETA, BASE, EPISODES.seeds,
+                                                EPISODES.trajectories_nm), serial)
+
+
 def test_workers_without_the_episodes_get_them_again(serial):
     with make_executor("process", workers=2) as pool:
         evaluator = ParallelEvaluator(pool)

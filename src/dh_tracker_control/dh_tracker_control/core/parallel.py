@@ -22,9 +22,10 @@ content), and it works the same for a local process pool, a Dask cluster (worker
 long-lived processes) and a thread pool.
 
 Threads: a worker process runs one block at a time, single-threaded; the first block a
-process runs in a process other than the caller's sets numba to 1 thread and
-``OMP_NUM_THREADS`` / ``OPENBLAS_NUM_THREADS`` / ``MKL_NUM_THREADS`` to 1 for anything it
-starts (numpy's elementwise arithmetic, all the evaluator does, is single-threaded anyway).
+process runs in a process other than the caller's sets numba's parallel regions to 1 thread
+(``numba.set_num_threads``) and ``OMP_NUM_THREADS`` / ``OPENBLAS_NUM_THREADS`` /
+``MKL_NUM_THREADS`` to 1 for anything it starts (numpy's elementwise arithmetic, all the
+evaluator does, is single-threaded anyway; BLAS pools already started stay idle).
 
 Executors: :func:`make_executor` builds ``"process"`` (a spawn-context
 ``ProcessPoolExecutor``, os.cpu_count() workers by default), ``"dask"``
@@ -127,9 +128,10 @@ _THREADS_LIMITED: list[bool] = []
 
 
 def _limit_threads() -> None:
-    """One thread per worker process (numba, and the BLAS/OpenMP of child processes)."""
-    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-                 "NUMBA_NUM_THREADS"):
+    """One thread per worker process: numba's parallel regions (if a backend uses them)
+    and the BLAS/OpenMP pools of processes it starts. NUMBA_NUM_THREADS itself is left
+    alone: numba refuses a change once its threads exist."""
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[name] = "1"
     try:
         import numba
