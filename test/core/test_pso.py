@@ -112,6 +112,11 @@ def test_checkpoint_resume_gives_the_identical_result(tmp_path):
     np.testing.assert_array_equal(resumed.x, full.x)
     assert resumed.fun == full.fun and resumed.nit == full.nit and resumed.nfev == full.nfev
     np.testing.assert_array_equal(resumed.history, full.history)
+    # The best position per iteration survives the checkpoint too (the tuner's Theta history).
+    np.testing.assert_array_equal(resumed.x_history, full.x_history)
+    assert full.x_history.shape == (full.nit, 3)
+    np.testing.assert_array_equal(full.x_history[-1], full.x)
+    assert np.all(func(full.x_history) == full.history)
     # A finished checkpoint returns at once; one of another problem is refused.
     again = minimize_pso(lambda x: pytest.fail("evaluated"), bounds, checkpoint=path, **kwargs)
     np.testing.assert_array_equal(again.x, full.x)
