@@ -100,7 +100,10 @@ def test_workers_without_the_episodes_get_them_again(serial):
         assert_same(evaluator(THETA, BASE, EPISODES.seeds, EPISODES.trajectories_nm,
                               backend="numpy"), serial)
         first = dict(evaluator.stats)
-        assert first["with_data"] == 2 and first["blocks"] == 4
+        # The first round (one block per worker) carries the episodes; a worker that got
+        # none of those blocks answers "not cached" once and gets them then.
+        assert first["with_data"] == 2 + first["resent"]
+        assert first["blocks"] == 4 + first["resent"] and first["resent"] <= 2
     # New worker processes (a restarted pool or Dask worker) have an empty cache.
     with make_executor("process", workers=2) as fresh:
         evaluator.executor = fresh

@@ -16,6 +16,7 @@ failed). Ctrl-C stops it after the current evaluation; the checkpoints in
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 from typing import Any
@@ -111,8 +112,12 @@ class Tuner(Node):
                                    f"{result.rho:.3f}; wrote {', '.join(map(str, paths.values()))}")
             self._pub.wait_for_all_acked(Duration(seconds=2.0))   # the DONE report
         except TuningInterruptedError:
-            self.get_logger().info(f"interrupted; the checkpoints in {self._job.checkpoint_dir} "
-                                   "are kept: restart with the same parameters to resume")
+            text = (f"interrupted; the checkpoints in {self._job.checkpoint_dir} are kept: "
+                    "restart with the same parameters to resume")
+            if self.context.ok():
+                self.get_logger().info(text)
+            else:            # shutting down (Ctrl-C): rosout is gone, say it on stderr
+                print(f"[tuner] {text}", file=sys.stderr, flush=True)
         except Exception as error:  # the node reports it and exits non-zero
             self.get_logger().error(f"tuning failed: {type(error).__name__}: {error}")
             self.exit_code = 1
