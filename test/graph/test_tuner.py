@@ -107,3 +107,15 @@ def test_tune_command_survives_ctrl_c_and_resumes_identically(graph, tmp_path):
     assert a["attempts"][0]["theta_history"] == b["attempts"][0]["theta_history"]
     assert yaml.safe_load((tmp_path / "ref/tuned_params.yaml").read_text()) == \
         yaml.safe_load((tmp_path / "run/tuned_params.yaml").read_text())
+
+
+@pytest.mark.parametrize("override, message", [
+    ("executor:=gpu", "executor = 'gpu' is not allowed; expected one of process, serial, dask"),
+    ("episodes:=[/nonexistent/bags]", "episodes: '/nonexistent/bags' does not exist"),
+    ("diffusion_um2_per_s:=2000.0", "diffusion_um2_per_s"),
+])
+def test_tuner_node_refuses_bad_parameters_with_exit_code_2(graph, override, message):
+    proc = subprocess.run([str(BIN / "tuner"), "--ros-args", "-p", override], env=graph.env,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert message in proc.stderr
