@@ -6,11 +6,11 @@ import json
 import signal
 import subprocess
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
-from conftest import INSTALL
 
 from dh_tracker_control.core import EpisodeConfig, run_episodes
 from dh_tracker_control.core.evaluator import theta_to_config
@@ -19,7 +19,7 @@ from dh_tracker_msgs.msg import EpisodeResult, PhotonScan, TuningProgress
 from dh_tracker_sim import topics
 from dh_tracker_sim.instrument_node import INSTRUMENT_PARAMS
 
-BIN = INSTALL / "dh_tracker_control/lib/dh_tracker_control"
+BIN = Path(__file__).resolve().parents[2] / "install/dh_tracker_control/lib/dh_tracker_control"
 SMALL = {"duration_s": 0.1, "n_train_episodes": 3, "n_val_episodes": 3, "t_val_s": 0.05,
          "swarm_size": 4, "max_iter": 3, "max_restarts": 0, "refine_maxfev": 4,
          "backend": "numpy", "alpha": 0.001}
