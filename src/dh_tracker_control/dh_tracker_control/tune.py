@@ -337,8 +337,11 @@ def write_outputs(job: TuningJob, result: Any, wall_time_s: float) -> dict[str, 
 
         fig, ax = plt.subplots(figsize=(6, 3.5))
         for a in result.attempts:
-            ax.plot(np.arange(1, a.pso.nit + 1), a.j_history, marker=".",
-                    label=f"attempt {a.attempt} (rho = {a.validation.rho:.2f})")
+            line, = ax.plot(np.arange(1, a.pso.nit + 1), a.j_history, marker=".",
+                            label=f"attempt {a.attempt} (rho = {a.validation.rho:.2f})")
+            if a.refined is not None:
+                ax.plot([a.pso.nit + 0.5], [a.j], marker="*", ms=10, ls="none",
+                        color=line.get_color(), label=f"attempt {a.attempt} refined")
         ax.set_xlabel("PSO iteration")
         ax.set_ylabel("best J [s]")
         ax.set_title(f"PSO tuning, D = {job.base.motion.diffusion_um2_per_s:g} um$^2$/s")
