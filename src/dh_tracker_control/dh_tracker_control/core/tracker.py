@@ -19,6 +19,7 @@ Sign conventions (docs/paper_study.md):
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -27,7 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from dh_tracker_sim.core.validation import ConfigError, check_range
 
-__all__ = ["ControllerConfig", "Estimate", "estimate", "next_command_nm"]
+__all__ = ["ControllerConfig", "Estimate", "SingleScanEstimator", "estimate", "next_command_nm"]
 
 Array = NDArray[np.float64]
 
@@ -135,3 +136,69 @@ def next_command_nm(centre_nm: ArrayLike, est: Estimate, config: ControllerConfi
     """
     signals = np.stack([est.e_x, est.e_y, est.theta_hat], axis=-1)
     return np.asarray(centre_nm, dtype=float) + config.gains * signals
+
+
+class SingleScanEstimator:
+    """:func:`estimate` and :func:`next_command_nm` for one scan, in Python floats and ints.
+
+    For one scan of n ~ 15-70 points numpy's per-call overhead dominates (~40 us); this
+    computes the same numbers element by element (~5-10 us). Everything that depends only
+    on the angles (half-plane signs, cos and sin of each angle, which points lie far enough
+    from each possible first peak) is computed once per angle set with the batch path's
+    numpy expressions; per scan only sums, comparisons and one arctan2 remain, the latter
+    through the same numpy ufuncs as :func:`estimate`. The results equal :func:`estimate`'s
+    (e_x, e_y and total are sums of integers, exact in any order); test/core/test_fastpath.py
+    checks it.
+    """
+
+    def __init__(self, min_peak_separation_rad: float = math.pi / 4) -> None:
+        self._min_sep = float(min_peak_separation_rad)
+        self._angles: tuple[float, ...] = ()
+
+    def _tables(self, angles: Sequence[float]) -> None:
+        key = tuple(angles)
+        if key == self._angles:
+            return
+        a = np.asarray(key, dtype=float)
+        sx, sy = _half_signs(a)
+        self._sx, self._sy = sx.tolist(), sy.tolist()
+        self._cos, self._sin = np.cos(a).tolist(), np.sin(a).tolist()
+        gap = np.abs(np.mod(a[None, :] - a[:, None] + np.pi, 2.0 * np.pi) - np.pi)
+        self._allowed = (gap >= self._min_sep - 1e-12).tolist()   # [first][j]
+        self._angles = key
+
+    def estimate(self, counts: Sequence[int], angles: Sequence[float]) -> Estimate:
+        """:func:`estimate` of one scan; fields are Python floats (``total`` an int)."""
+        n = len(counts)
+        if n == 0:
+            raise ValueError("a scan of 0 points; expected at least one count")
+        if len(angles) != n:
+            raise ValueError(f"{len(angles)} angles for {n} counts; expected one per count")
+        self._tables(angles)
+        c = [int(v) for v in counts]
+        sx, sy = self._sx, self._sy
+        e_x = sx[0] * c[0]
+        e_y = sy[0] * c[0]
+        for i in range(1, n):
+            e_x += sx[i] * c[i]
+            e_y += sy[i] * c[i]
+        total = sum(c)
+        first = c.index(max(c))
+        row = self._allowed[first]
+        masked = [v if ok else -1 for v, ok in zip(c, row, strict=True)]
+        second = masked.index(max(masked))
+        if total > 0:
+            direction = np.arctan2(self._sin[second] - self._sin[first],
+                                   self._cos[second] - self._cos[first])
+            theta_hat = float(np.mod(direction + np.pi / 2, np.pi) - np.pi / 2)
+        else:
+            theta_hat = 0.0
+        return Estimate(float(e_x), float(e_y), theta_hat, total)
+
+    @staticmethod
+    def command_nm(centre_nm: Sequence[float], est: Estimate,
+                   gains: Sequence[float]) -> list[float]:
+        """:func:`next_command_nm` for one scan; ``gains`` is ``ControllerConfig.gains``."""
+        signals = (est.e_x, est.e_y, est.theta_hat)
+        return [float(c) + float(g) * float(s)
+                for c, g, s in zip(centre_nm, gains, signals, strict=True)]
