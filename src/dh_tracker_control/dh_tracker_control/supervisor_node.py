@@ -19,9 +19,8 @@ from std_srvs.srv import Trigger
 
 from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult, PhotonScan
 from dh_tracker_sim import topics
-from dh_tracker_sim.conversions import point_to_nm, stamp_to_ns
 from dh_tracker_sim.core.validation import check_range
-from dh_tracker_sim.ros_params import Param, declare, run_node, validate_changes
+from dh_tracker_sim.ros_params import CallbackTiming, Param, declare, run_node, validate_changes
 
 from .core.metrics import MetricsAccumulator
 
@@ -69,16 +68,19 @@ class Supervisor(Node):
                          lambda _c, values: self._values.update(values))
         self._result_pub = self.create_publisher(EpisodeResult, topics.EPISODE_RESULT,
                                                  topics.EVENTS_QOS)
-        self.create_subscription(PhotonScan, topics.PHOTON_SCAN, self._on_scan, topics.LOOP_QOS)
-        self.create_subscription(PointStamped, topics.GROUND_TRUTH, self._on_truth,
-                                 topics.LOOP_QOS)
+        self._timing = timing = CallbackTiming.from_env(self.get_name())
+        self.create_subscription(PhotonScan, topics.PHOTON_SCAN,
+                                 timing.wrap("on_scan", self._on_scan), topics.LOOP_QOS)
+        self.create_subscription(PointStamped, topics.GROUND_TRUTH,
+                                 timing.wrap("on_truth", self._on_truth), topics.LOOP_QOS)
         self.create_subscription(EpisodeEvent, topics.EPISODE_EVENT, self._on_event,
                                  topics.EVENTS_QOS)
         self._end_client = self.create_client(Trigger, topics.END_EPISODE_SERVICE)
         # Scans and ground truth arrive on separate topics: pair them by stamp, then account
         # them in scan order per episode, whatever order the messages came in.
-        self._truth: dict[int, np.ndarray] = {}
-        self._scans: dict[int, PhotonScan] = {}
+        # Only what the metrics need is kept: positions in nm, total counts, points.
+        self._truth: dict[int, tuple[float, float, float]] = {}
+        self._scans: dict[int, tuple[int, int, tuple[float, float, float], int, int]] = {}
         self._episodes: dict[int, _Episode] = {}
         self.results: list[EpisodeResult] = []
 
@@ -117,25 +119,28 @@ class Supervisor(Node):
         self._publish(episode, episode.end_stamp)
 
     def _on_truth(self, msg: PointStamped) -> None:
-        key = stamp_to_ns(msg.header.stamp)
-        self._truth[key] = point_to_nm(msg.point)
+        stamp, p = msg.header.stamp, msg.point
+        key = stamp.sec * 1_000_000_000 + stamp.nanosec
+        self._truth[key] = (p.x * 1e9, p.y * 1e9, p.z * 1e9)
         self._match(key)
 
     def _on_scan(self, msg: PhotonScan) -> None:
-        key = stamp_to_ns(msg.header.stamp)
-        self._scans[key] = msg
+        stamp, c = msg.header.stamp, msg.centre
+        key = stamp.sec * 1_000_000_000 + stamp.nanosec
+        counts = msg.counts
+        self._scans[key] = (msg.episode_index, msg.scan_index,
+                            (c.x * 1e9, c.y * 1e9, c.z * 1e9), sum(counts), len(counts))
         self._match(key)
 
     def _match(self, key: int) -> None:
         if key not in self._truth or key not in self._scans:
             return
-        particle = self._truth.pop(key)
-        scan = self._scans.pop(key)
-        episode = self._episode(scan.episode_index)
-        if scan.scan_index >= episode.next_scan and not episode.published:
-            episode.pending[scan.scan_index] = (point_to_nm(scan.centre) - particle,
-                                                int(sum(scan.counts)), len(scan.counts))
-        self._advance(scan.episode_index)
+        px, py, pz = self._truth.pop(key)
+        episode_index, scan_index, (cx, cy, cz), total, n = self._scans.pop(key)
+        episode = self._episode(episode_index)
+        if scan_index >= episode.next_scan and not episode.published:
+            episode.pending[scan_index] = (np.array([cx - px, cy - py, cz - pz]), total, n)
+        self._advance(episode_index)
 
     def _advance(self, index: int) -> None:
         episode = self._episode(index)
@@ -183,6 +188,10 @@ class Supervisor(Node):
             f"episode {episode.episode_index}: tracked {result.tracking_time:.3f} s "
             f"of {episode.duration:.3f} s{' (lost)' if result.lost else ''}, "
             f"E_xy {result.error_xy * 1e9:.1f} nm, E_xyz {result.error_xyz * 1e9:.1f} nm")
+
+    def destroy_node(self) -> None:
+        self._timing.write(episodes_published=len(self.results))
+        super().destroy_node()
 
 
 def _nan_m(value_nm: float) -> float:

@@ -8,6 +8,10 @@ restarted tracker picks up where the stage is. It depends only on the hardware c
 
 Malformed scans (length mismatch, fewer than 3 points, non-finite values, radius <= 0) are
 logged, counted and dropped.
+
+Per scan, the estimate runs in Python floats (core.tracker.SingleScanEstimator: the same
+numbers as core.tracker.estimate without numpy's per-call overhead) and the outgoing
+messages are reused; DH_TRACKER_PROFILE=<folder> records per-callback timings.
 """
 
 from __future__ import annotations
@@ -15,16 +19,14 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numpy as np
 from geometry_msgs.msg import PointStamped
 from rclpy.node import Node
 
 from dh_tracker_msgs.msg import PhotonScan, TrackerEstimate
 from dh_tracker_sim import topics
-from dh_tracker_sim.conversions import nm_to_point, point_to_nm
-from dh_tracker_sim.ros_params import Param, declare, run_node, validate_changes
+from dh_tracker_sim.ros_params import CallbackTiming, Param, declare, run_node, validate_changes
 
-from .core.tracker import ControllerConfig, estimate, next_command_nm
+from .core.tracker import ControllerConfig, SingleScanEstimator
 
 __all__ = ["TRACKER_PARAMS", "Tracker", "main", "scan_problem"]
 
@@ -65,7 +67,7 @@ def scan_problem(msg: PhotonScan) -> str | None:
         return f"non-finite centre {centre}"
     if not math.isfinite(msg.radius) or msg.radius <= 0.0:
         return f"radius {msg.radius} m; expected a finite value > 0"
-    if not np.all(np.isfinite(np.asarray(msg.angles))):
+    if not all(map(math.isfinite, msg.angles)):
         return "non-finite angles"
     return None
 
@@ -76,14 +78,19 @@ class Tracker(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("tracker", **kwargs)
         values = declare(self, TRACKER_PARAMS)
-        self._config = build_config(values)
-        self._min_counts = int(values["min_total_counts"])
+        self._apply(build_config(values), values)
         validate_changes(self, TRACKER_PARAMS, build_config, self._apply)
         self._command_pub = self.create_publisher(PointStamped, topics.STAGE_COMMAND,
                                                   topics.LOOP_QOS)
         self._estimate_pub = self.create_publisher(TrackerEstimate, topics.TRACKER_ESTIMATE,
                                                    topics.LOOP_QOS)
-        self.create_subscription(PhotonScan, topics.PHOTON_SCAN, self._on_scan, topics.LOOP_QOS)
+        self._command_msg = PointStamped()        # reused: publish copies them
+        self._estimate_msg = TrackerEstimate()
+        self._timing = timing = CallbackTiming.from_env(self.get_name())
+        self._send_command = timing.wrap("publish stage/command", self._command_pub.publish)
+        self._send_estimate = timing.wrap("publish tracker/estimate", self._estimate_pub.publish)
+        self.create_subscription(PhotonScan, topics.PHOTON_SCAN,
+                                 timing.wrap("on_scan", self._on_scan), topics.LOOP_QOS)
         self.scans_used = 0
         self.scans_dropped = 0
         self.get_logger().info(f"tracker ready: gains {self._config.gains.tolist()}")
@@ -91,6 +98,8 @@ class Tracker(Node):
     def _apply(self, config: object, values: dict[str, Any]) -> None:
         self._config = config  # type: ignore[assignment]
         self._min_counts = int(values["min_total_counts"])
+        self._estimator = SingleScanEstimator(self._config.min_peak_separation_rad)
+        self._gains = self._config.gains.tolist()
 
     def _on_scan(self, msg: PhotonScan) -> None:
         problem = scan_problem(msg)
@@ -100,24 +109,31 @@ class Tracker(Node):
                 f"dropping malformed photon scan {msg.scan_index}: {problem} "
                 f"({self.scans_dropped} dropped so far)", throttle_duration_sec=1.0)
             return
-        counts = np.asarray(msg.counts, dtype=np.int64)
-        est = estimate(counts, np.asarray(msg.angles), self._config.min_peak_separation_rad)
-        centre = point_to_nm(msg.centre)
-        locked = int(est.total) >= self._min_counts
-        command = next_command_nm(centre, est, self._config) if locked else centre
+        est = self._estimator.estimate(msg.counts, msg.angles)
+        c = msg.centre
+        centre = [c.x * 1e9, c.y * 1e9, c.z * 1e9]
+        locked = est.total >= self._min_counts
+        x, y, z = self._estimator.command_nm(centre, est, self._gains) if locked else centre
 
-        cmd = PointStamped(point=nm_to_point(command))
+        cmd = self._command_msg
         cmd.header = msg.header
-        self._command_pub.publish(cmd)
-        out = TrackerEstimate(
-            scan_index=msg.scan_index, e_x=float(est.e_x), e_y=float(est.e_y),
-            theta_hat=float(est.theta_hat),
-            z_error=-float(est.theta_hat) / self._config.rotation_rad_per_nm * 1e-9,
-            total_counts=int(est.total), command=cmd.point,
-            lock_state=TrackerEstimate.STATE_LOCKED if locked else TrackerEstimate.STATE_ACQUIRING)
+        point = cmd.point
+        point.x, point.y, point.z = x / 1e9, y / 1e9, z / 1e9
+        self._send_command(cmd)
+        out = self._estimate_msg
         out.header = msg.header
-        self._estimate_pub.publish(out)
+        out.scan_index = msg.scan_index
+        out.e_x, out.e_y, out.theta_hat = est.e_x, est.e_y, est.theta_hat
+        out.z_error = -est.theta_hat / self._config.rotation_rad_per_nm * 1e-9
+        out.total_counts = est.total
+        out.command = point
+        out.lock_state = TrackerEstimate.STATE_LOCKED if locked else TrackerEstimate.STATE_ACQUIRING
+        self._send_estimate(out)
         self.scans_used += 1
+
+    def destroy_node(self) -> None:
+        self._timing.write(scans_used=self.scans_used, scans_dropped=self.scans_dropped)
+        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> None:

@@ -5,13 +5,21 @@ Clock modes (``clock_mode``):
 * ``lockstep``: the instrument is the clock master. It publishes /clock, the particle's
   ground truth and scan k, then waits for the stage state answering scan k (its stamp is
   scan k's stamp) before it measures scan k+1. Deterministic at any machine speed.
-* ``realtime``: a 2 kHz timer measures a scan at the latest stage state each period, as a
-  hardware photon counter would. The fraction of scans built on the state answering the
-  previous scan is counted as "fresh".
+* ``realtime``: scan k is due at t0 + k T (T = 1 / rate_hz) and is stamped with that time,
+  as a hardware photon counter would produce it; a timer at rate_hz measures every scan that
+  is due at the latest stage state. A late timer (a busy machine) is caught up at once, so
+  the scan rate stays rate_hz on average; a backlog of more than ``max_catch_up_scans`` is
+  dropped and counted. The fraction of scans built on the state answering the previous
+  scan is counted as "fresh".
+
+Per-scan work avoids numpy's per-call overhead (core.instrument.SingleScanMeasurer) and
+reuses its messages; DH_TRACKER_PROFILE=<folder> records per-callback timings
+(ros_params.CallbackTiming).
 """
 
 from __future__ import annotations
 
+from array import array
 from typing import Any
 
 import numpy as np
@@ -24,12 +32,19 @@ from std_srvs.srv import Trigger
 from dh_tracker_msgs.msg import EpisodeEvent, PhotonScan
 
 from . import topics
-from .conversions import nm_to_point, ns_to_stamp, point_to_nm, stamp_to_ns
+from .conversions import ns_to_stamp
 from .core.config import MotionConfig, PsfConfig, ScanConfig
-from .core.instrument import measure_scan
+from .core.instrument import SingleScanMeasurer
 from .core.physics import brownian_trajectory_nm, scan_angles_rad
 from .core.validation import check_range
-from .ros_params import M_PER_NM, Param, declare, run_node, validate_changes
+from .ros_params import (
+    M_PER_NM,
+    CallbackTiming,
+    Param,
+    declare,
+    run_node,
+    validate_changes,
+)
 
 __all__ = ["INSTRUMENT_PARAMS", "Instrument", "main"]
 
@@ -60,6 +75,9 @@ INSTRUMENT_PARAMS = (
           "lockstep: re-publish the pending scan if no stage state answers within this time, s",
           1e-3, 60.0),
     Param("frame_id", "stage", "frame of the scan centre and the ground truth"),
+    Param("max_catch_up_scans", 20,
+          "realtime: scans a late timer measures at once; a larger backlog is dropped",
+          1, 100_000),
 )
 
 
@@ -83,6 +101,7 @@ class Instrument(Node):
         super().__init__("instrument", **kwargs)
         values = declare(self, INSTRUMENT_PARAMS)
         self._psf, self._scan, self._motion = build_config(values)
+        self._measurer = SingleScanMeasurer(self._psf, self._scan)
         self._values = values
         validate_changes(self, INSTRUMENT_PARAMS, build_config, self._apply)
         self._lockstep = values["clock_mode"] == "lockstep"
@@ -93,12 +112,23 @@ class Instrument(Node):
         self._event_pub = self.create_publisher(EpisodeEvent, topics.EPISODE_EVENT,
                                                 topics.EVENTS_QOS)
         self._clock_pub = self.create_publisher(ClockMsg, "/clock", 10) if self._lockstep else None
-        self.create_subscription(PointStamped, topics.STAGE_STATE, self._on_state,
-                                 topics.STATE_QOS)
+        self._timing = timing = CallbackTiming.from_env(self.get_name())
+        self._send_scan = timing.wrap("publish photon_scan", self._scan_pub.publish)
+        self._send_truth = timing.wrap("publish ground_truth", self._truth_pub.publish)
+        self._measure = timing.wrap("measure (core)", self._measurer.counts)
+        self.create_subscription(PointStamped, topics.STAGE_STATE,
+                                 timing.wrap("on_state", self._on_state), topics.STATE_QOS)
         self.create_service(Trigger, topics.END_EPISODE_SERVICE, self._on_end_request)
 
-        self._stage_nm = np.zeros(3)
+        self._stage_nm = [0.0, 0.0, 0.0]
         self._state_stamp_ns = -1
+        # Messages reused scan after scan (publish copies them); only the fields change.
+        self._scan_msg = PhotonScan()
+        self._truth_msg = PointStamped()
+        self._clock_msg = ClockMsg()
+        self._t0_ns = 0                # realtime: ROS time of scan 0 of the episode
+        self._t0_steady_ns = 0         # realtime: steady time of scan 0 of the episode
+        self.scans_dropped = 0         # realtime: backlog beyond max_catch_up_scans
         self._episode = -1
         self._total_scans = 0          # scans over all episodes: the lockstep clock
         self._k = 0
@@ -112,7 +142,8 @@ class Instrument(Node):
         if self._lockstep:
             self._timer = self.create_timer(0.05, self._lockstep_watchdog, clock=self._steady)
         else:
-            self._timer = self.create_timer(self._scan.period_s, self._realtime_tick,
+            self._timer = self.create_timer(self._scan.period_s,
+                                            timing.wrap("tick", self._realtime_tick),
                                             clock=self._steady)
         self.get_logger().info(
             f"instrument ready: {values['clock_mode']}, D={self._motion.diffusion_um2_per_s} "
@@ -122,6 +153,8 @@ class Instrument(Node):
     # -- parameters -------------------------------------------------------------------
     def _apply(self, config: object, values: dict[str, Any]) -> None:
         self._psf, self._scan, self._motion = config  # type: ignore[misc]
+        self._measurer = SingleScanMeasurer(self._psf, self._scan)
+        self._measure = self._timing.wrap("measure (core)", self._measurer.counts)
         self._values = values
 
     # -- episodes ---------------------------------------------------------------------
@@ -142,9 +175,16 @@ class Instrument(Node):
         # (the origin for the first episode, as in the reference runner).
         self._trajectory = brownian_trajectory_nm(
             self._seed, self._n_scans, self._motion.diffusion_um2_per_s, self._scan.period_s,
-            start_nm=self._stage_nm.copy())
+            start_nm=np.array(self._stage_nm)).tolist()
         self._k = 0
-        self._angles = scan_angles_rad(self._scan.n_points).tolist()
+        msg, frame = self._scan_msg, str(self._values["frame_id"])
+        msg.episode_index = self._episode
+        msg.angles = array("d", scan_angles_rad(self._scan.n_points).tolist())
+        msg.radius = self._scan.scan_radius_nm * M_PER_NM
+        msg.dwell_time = self._scan.dwell_time_s
+        msg.header.frame_id = self._truth_msg.header.frame_id = frame
+        self._t0_ns = self.get_clock().now().nanoseconds
+        self._t0_steady_ns = self._steady.now().nanoseconds
         self._running = True
         self._publish_event(EpisodeEvent.EVENT_START)
         self.get_logger().info(f"episode {self._episode} started (seed {self._seed}, "
@@ -154,7 +194,7 @@ class Instrument(Node):
         self._running = False
         self._publish_event(EpisodeEvent.EVENT_END)
         fresh = (f", {self.fresh_scans} of {max(self._k - 1, 0)} scans on the state answering "
-                 "the previous scan" if not self._lockstep else "")
+                 f"the previous scan, {self.scans_dropped} dropped" if not self._lockstep else "")
         self.get_logger().info(f"episode {self._episode} ended after {self._k} scans{fresh}")
         episodes = int(self._values["episodes"])
         if episodes and self._episode + 1 >= episodes:
@@ -184,26 +224,35 @@ class Instrument(Node):
         return response
 
     # -- scans ------------------------------------------------------------------------
+    def _scan_stamp_ns(self) -> int:
+        if self._lockstep:
+            return self._total_scans * self._period_ns
+        return self._t0_ns + self._k * self._period_ns   # when scan k is due
+
     def _publish_scan(self) -> None:
         """Measure and publish scan k at the current stage position."""
-        stamp_ns = self._now_ns()
-        stamp = ns_to_stamp(stamp_ns)
-        frame = str(self._values["frame_id"])
+        stamp_ns = self._scan_stamp_ns()
+        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
         particle = self._trajectory[self._k]
-        counts = measure_scan(self._seed, self._k, self._stage_nm, particle, self._psf, self._scan)
-        msg = PhotonScan(scan_index=self._k, episode_index=self._episode,
-                         centre=nm_to_point(self._stage_nm),
-                         radius=self._scan.scan_radius_nm * M_PER_NM,
-                         angles=self._angles, counts=counts.astype(np.uint32).tolist(),
-                         dwell_time=self._scan.dwell_time_s)
-        msg.header.stamp, msg.header.frame_id = stamp, frame
+        stage = self._stage_nm
+        msg = self._scan_msg
+        msg.counts = array("I", self._measure(self._seed, self._k, stage, particle))
+        msg.scan_index = self._k
+        centre = msg.centre
+        centre.x, centre.y, centre.z = stage[0] / 1e9, stage[1] / 1e9, stage[2] / 1e9
+        msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
         # The scan first: it is on the loop's critical path; truth and clock are not.
-        self._scan_pub.publish(msg)
-        truth = PointStamped(point=nm_to_point(particle))
-        truth.header.stamp, truth.header.frame_id = stamp, frame
-        self._truth_pub.publish(truth)
+        self._timing.sent(stamp_ns)
+        self._send_scan(msg)
+        truth = self._truth_msg
+        point = truth.point
+        point.x, point.y, point.z = particle[0] / 1e9, particle[1] / 1e9, particle[2] / 1e9
+        truth.header.stamp.sec, truth.header.stamp.nanosec = sec, nanosec
+        self._send_truth(truth)
         if self._clock_pub is not None:
-            self._clock_pub.publish(ClockMsg(clock=stamp))
+            clock = self._clock_msg.clock
+            clock.sec, clock.nanosec = sec, nanosec
+            self._clock_pub.publish(self._clock_msg)
         self.scans_published += 1
         self._pending_ns = stamp_ns
         self._sent_at = self._steady.now()
@@ -215,9 +264,12 @@ class Instrument(Node):
             self._end_episode()
 
     def _on_state(self, msg: PointStamped) -> None:
-        stamp_ns = stamp_to_ns(msg.header.stamp)
-        self._stage_nm = point_to_nm(msg.point)
+        stamp = msg.header.stamp
+        stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        point = msg.point
+        self._stage_nm = [point.x * 1e9, point.y * 1e9, point.z * 1e9]
         self._state_stamp_ns = stamp_ns
+        self._timing.answered(stamp_ns)
         if not self._lockstep or not self._running or stamp_ns != self._pending_ns:
             return
         self._pending_ns = -1
@@ -249,15 +301,33 @@ class Instrument(Node):
     def _realtime_tick(self) -> None:
         if self._episode < 0 and not self.done and self._graph_ready():
             self._start_episode()
+            self.fresh_scans = self.scans_dropped = 0
         if not self._running:
             return
-        if self._k == 0:
-            self.fresh_scans = 0
-        # _pending_ns still holds the stamp of the previous scan here.
-        if self._k > 0 and self._state_stamp_ns == self._pending_ns:
-            self.fresh_scans += 1
-        self._publish_scan()
-        self._advance()
+        # Scans k .. due-1 are due by now (scan k at t0 + k T): measure them all, at most
+        # max_catch_up_scans at once; a longer backlog is dropped (and counted).
+        elapsed = self._steady.now().nanoseconds - self._t0_steady_ns
+        due = min(elapsed // self._period_ns + 1, self._n_scans)
+        backlog = due - self._k - int(self._values["max_catch_up_scans"])
+        if backlog > 0:
+            self.scans_dropped += backlog
+            self._k += backlog
+            self._total_scans += backlog
+        episode = self._episode
+        while self._running and self._episode == episode and self._k < due:
+            if self._k == 0:
+                self.fresh_scans = self.scans_dropped = 0
+            # _pending_ns still holds the stamp of the previous scan here.
+            if self._k > 0 and self._state_stamp_ns == self._pending_ns:
+                self.fresh_scans += 1
+            self._publish_scan()
+            self._advance()
+
+    def destroy_node(self) -> None:
+        self._timing.write(clock_mode=self._values["clock_mode"],
+                           scans_published=self.scans_published, fresh_scans=self.fresh_scans,
+                           scans_in_episode=self._k, scans_dropped=self.scans_dropped)
+        super().destroy_node()
 
     @property
     def shutdown_when_done(self) -> bool:

@@ -9,8 +9,13 @@ values and refuses the change with the configuration's error message if it is in
 
 from __future__ import annotations
 
+import json
+import os
+import time
+from array import array
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from rcl_interfaces.msg import (
@@ -24,7 +29,11 @@ from rclpy.parameter import Parameter
 
 from .core.validation import ConfigError
 
-__all__ = ["M_PER_NM", "Param", "declare", "run_node", "validate_changes"]
+__all__ = ["M_PER_NM", "CallbackTiming", "Param", "declare", "make_executor", "run_node",
+           "run_nodes", "validate_changes"]
+
+#: environment variable naming a folder: nodes then write per-callback timings there
+PROFILE_ENV = "DH_TRACKER_PROFILE"
 
 #: metres per nanometre: parameters are in nm, the wire in m (REP 103)
 M_PER_NM = 1e-9
@@ -113,6 +122,95 @@ def validate_changes(node: Node, params: Sequence[Param],
     node.add_on_set_parameters_callback(on_set)
 
 
+class CallbackTiming:
+    """Per-callback wall times of one node, for profiling; a no-op unless enabled.
+
+    ``DH_TRACKER_PROFILE=<folder>`` enables it (:meth:`from_env`): :meth:`wrap` then times
+    each call of a callback (``time.perf_counter_ns``), :meth:`sent` / :meth:`answered`
+    time a scan's round trip (photon_scan published -> the stage state with its stamp
+    received), and :meth:`write` stores the statistics as ``<folder>/<node>.json``.
+    Disabled, :meth:`wrap` returns the callback itself: no cost per message.
+    """
+
+    def __init__(self, node_name: str, folder: str | None) -> None:
+        self.node_name = node_name
+        self.folder = folder
+        self._samples: dict[str, array] = {}
+        self._sent: dict[int, int] = {}
+        self._sent_at = array("q")
+        self._latency = array("q")
+
+    @classmethod
+    def from_env(cls, node_name: str) -> CallbackTiming:
+        """Enabled when the environment variable ``DH_TRACKER_PROFILE`` names a folder."""
+        return cls(node_name, os.environ.get(PROFILE_ENV) or None)
+
+    @property
+    def enabled(self) -> bool:
+        return self.folder is not None
+
+    def wrap(self, name: str, callback: Callable[..., Any]) -> Callable[..., Any]:
+        """``callback``, timed under ``name`` when enabled."""
+        if self.folder is None:
+            return callback
+        samples = self._samples.setdefault(name, array("q"))
+        clock = time.perf_counter_ns
+
+        def timed(*args: Any) -> Any:
+            start = clock()
+            try:
+                return callback(*args)
+            finally:
+                samples.append(clock() - start)
+
+        return timed
+
+    def sent(self, stamp_ns: int) -> None:
+        """A scan with this stamp is being published now."""
+        if self.folder is not None:
+            now = time.perf_counter_ns()
+            self._sent[stamp_ns] = now
+            self._sent_at.append(now)
+            if len(self._sent) > 100_000:     # states that never came
+                self._sent.clear()
+
+    def answered(self, stamp_ns: int) -> None:
+        """A stage state with this stamp arrived now."""
+        if self.folder is not None:
+            start = self._sent.pop(stamp_ns, None)
+            if start is not None:
+                self._latency.append(time.perf_counter_ns() - start)
+
+    def write(self, **extra: Any) -> Path | None:
+        """Write the statistics (us) and ``extra`` values to ``<folder>/<node>.json``."""
+        if self.folder is None:
+            return None
+        import numpy as np
+
+        def stats(values: array) -> dict[str, float]:
+            v = np.frombuffer(values, dtype=np.int64) * 1e-3
+            if not v.size:
+                return {"n": 0}
+            return {"n": int(v.size), "mean_us": float(v.mean()),
+                    "p50_us": float(np.percentile(v, 50)),
+                    "p99_us": float(np.percentile(v, 99)), "max_us": float(v.max()),
+                    "total_s": float(v.sum() * 1e-6)}
+
+        out: dict[str, Any] = {"node": self.node_name,
+                               "callbacks": {k: stats(v) for k, v in self._samples.items()}}
+        if self._latency:
+            out["scan_to_state"] = stats(self._latency)
+        if len(self._sent_at) > 1:
+            span_s = (self._sent_at[-1] - self._sent_at[0]) * 1e-9
+            out["scans_sent"] = len(self._sent_at)
+            out["scan_rate_hz"] = (len(self._sent_at) - 1) / span_s if span_s > 0 else None
+        out.update(extra)
+        path = Path(self.folder) / f"{self.node_name}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(out, indent=1))
+        return path
+
+
 def make_executor() -> Any:
     """The executor the nodes spin in.
 
@@ -120,8 +218,6 @@ def make_executor() -> Any:
     the per-message overhead that dominates a 2 kHz loop (bench/bench_graph.py measures
     both). ``DH_TRACKER_EXECUTOR=single`` selects the SingleThreadedExecutor.
     """
-    import os
-
     from rclpy.executors import SingleThreadedExecutor
 
     if os.environ.get("DH_TRACKER_EXECUTOR", "events") == "events":
@@ -139,6 +235,15 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
     """The body of every node's ``main()``: init, spin until shutdown (or ``finished``),
     clean up. Invalid parameters end the process with exit code 2 and a message that
     names the parameter."""
+    run_nodes([(factory, finished)], args)
+
+
+def run_nodes(nodes: Sequence[tuple[Callable[[], Node], Callable[[Node], bool] | None]],
+              args: list[str] | None = None) -> None:
+    """Several nodes in one process on one executor (a container): init, spin until
+    shutdown or until every node that has a ``finished`` predicate is finished, clean up.
+    Each node keeps its own name and reads its own section of the params files.
+    Invalid parameters end the process with exit code 2 and a message naming them."""
     import sys
 
     import rclpy
@@ -146,12 +251,16 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
     from rclpy.executors import ExternalShutdownException
 
     rclpy.init(args=args)
-    node = None
+    created: list[Node] = []
     try:
-        node = factory()
+        for factory, _ in nodes:
+            created.append(factory())
         executor = make_executor()
-        executor.add_node(node)
-        while rclpy.ok() and not (finished is not None and finished(node)):
+        for node in created:
+            executor.add_node(node)
+        watched = [(node, done) for node, (_, done) in zip(created, nodes, strict=True)
+                   if done is not None]
+        while rclpy.ok() and not (watched and all(done(node) for node, done in watched)):
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -159,6 +268,6 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
         print(f"invalid parameters: {error}", file=sys.stderr, flush=True)
         raise SystemExit(2) from None
     finally:
-        if node is not None:
+        for node in reversed(created):
             node.destroy_node()
         rclpy.try_shutdown()

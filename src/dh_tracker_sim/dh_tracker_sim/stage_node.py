@@ -15,6 +15,7 @@ answering scan k reaches the instrument before it measures scan k+1.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -23,10 +24,9 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from . import topics
-from .conversions import nm_to_point, point_to_nm
 from .core.config import StageConfig
 from .core.physics import stage_step_nm
-from .ros_params import Param, declare, run_node, validate_changes
+from .ros_params import CallbackTiming, Param, declare, run_node, validate_changes
 
 __all__ = ["STAGE_PARAMS", "Stage", "main"]
 
@@ -64,12 +64,15 @@ class Stage(Node):
         self._target_nm = np.zeros(3)
         self._commanded = False   # a command was answered in the current timer period
         self._stamp = self.get_clock().now().to_msg()
+        self._state_msg = PointStamped()   # reused: publish copies it
         self._state_pub = self.create_publisher(PointStamped, topics.STAGE_STATE, topics.STATE_QOS)
-        self.create_subscription(PointStamped, topics.STAGE_COMMAND, self._on_command,
-                                 topics.LOOP_QOS)
+        self._timing = timing = CallbackTiming.from_env(self.get_name())
+        self._send_state = timing.wrap("publish stage/state", self._state_pub.publish)
+        self.create_subscription(PointStamped, topics.STAGE_COMMAND,
+                                 timing.wrap("on_command", self._on_command), topics.LOOP_QOS)
         self._lockstep = values["clock_mode"] == "lockstep"
         if not self._lockstep:
-            self.create_timer(self._period_s, self._tick,
+            self.create_timer(self._period_s, timing.wrap("tick", self._tick),
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._publish()   # latched: late subscribers learn where the stage is
         self.get_logger().info(f"stage ready: {values['clock_mode']}, "
@@ -81,18 +84,31 @@ class Stage(Node):
         self._frame = str(values["frame_id"])
 
     def _step(self) -> None:
-        lag_xy, lag_z = self._config.lag_factors(self._period_s)
-        self._position_nm = stage_step_nm(self._position_nm, self._target_nm, lag_xy, lag_z,
-                                          self._config.travel_xy_nm, self._config.travel_z_nm)
+        config = self._config
+        lag_xy, lag_z = config.lag_factors(self._period_s)
+        target = self._target_nm
+        if lag_xy == 1.0 and lag_z == 1.0:
+            # stage_step_nm's ideal-actuator case (the position is the clipped command) in
+            # Python floats: min/max give np.clip's values for finite numbers.
+            txy, tz = config.travel_xy_nm, config.travel_z_nm
+            self._position_nm = np.array([min(max(target[0], -txy), txy),
+                                          min(max(target[1], -txy), txy),
+                                          min(max(target[2], -tz), tz)])
+            return
+        self._position_nm = stage_step_nm(self._position_nm, target, lag_xy, lag_z,
+                                          config.travel_xy_nm, config.travel_z_nm)
 
     def _publish(self) -> None:
-        msg = PointStamped(point=nm_to_point(self._position_nm))
+        msg = self._state_msg
+        point, (x, y, z) = msg.point, self._position_nm.tolist()
+        point.x, point.y, point.z = x / 1e9, y / 1e9, z / 1e9
         msg.header.stamp, msg.header.frame_id = self._stamp, self._frame
-        self._state_pub.publish(msg)
+        self._send_state(msg)
 
     def _on_command(self, msg: PointStamped) -> None:
-        target = point_to_nm(msg.point)
-        if not np.all(np.isfinite(target)):
+        point = msg.point
+        target = [point.x * 1e9, point.y * 1e9, point.z * 1e9]
+        if not all(map(math.isfinite, target)):
             self.get_logger().error(f"dropping non-finite stage command {target} nm",
                                     throttle_duration_sec=1.0)
             return
@@ -109,6 +125,9 @@ class Stage(Node):
         self._step()
         self._publish()
 
+    def destroy_node(self) -> None:
+        self._timing.write()
+        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> None:
