@@ -28,6 +28,7 @@ setup(
             f"tracker = {PACKAGE}.tracker_node:main",
             f"supervisor = {PACKAGE}.supervisor_node:main",
             f"graph = {PACKAGE}.graph:main",
+            f"container = {PACKAGE}.container:main",
             f"run_episode = {PACKAGE}.run_episode:main",
         ],
     },

@@ -2,9 +2,10 @@
 
 Each node of :data:`~dh_tracker_control.graph_description.GRAPH` runs in its own process,
 from its installed executable (what ``ros2 run`` would start), with the same params files
-as the launch file. The command prints each episode's result, stops the graph when the
-instrument has finished, stops everything cleanly on Ctrl-C, and exits non-zero with a
-message naming the node if a node dies.
+as the launch file; ``--layout`` groups nodes into container processes instead
+(:data:`~dh_tracker_control.graph_description.LAYOUTS`). The command prints each
+episode's result, stops the graph when the instrument has finished, stops everything
+cleanly on Ctrl-C, and exits non-zero with a message naming the node if a node dies.
 
     graph --clock-mode lockstep --duration-s 10 --diffusion-um2-per-s 1
 """
@@ -22,13 +23,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .graph_description import CLOCK_MODES, GRAPH, NodeSpec, params_files
+from .graph_description import (
+    CLOCK_MODES,
+    DEFAULT_LAYOUT,
+    LAYOUTS,
+    NodeSpec,
+    ProcessSpec,
+    params_files,
+    processes,
+)
 from .report import format_summary
 
-__all__ = ["GraphProcess", "main", "node_command"]
+__all__ = ["GraphProcess", "main", "node_command", "process_command"]
 
 
-def executable_path(spec: NodeSpec) -> str:
+def executable_path(spec: NodeSpec | ProcessSpec) -> str:
     """The installed executable of a node, as ``ros2 run`` finds it."""
     from ament_index_python.packages import get_package_prefix
 
@@ -38,6 +47,16 @@ def executable_path(spec: NodeSpec) -> str:
 def node_command(spec: NodeSpec, files: list[str]) -> list[str]:
     """Command line of one node: executable, node name, params files in load order."""
     cmd = [executable_path(spec), "--ros-args", "-r", f"__node:={spec.name}"]
+    for f in files:
+        cmd += ["--params-file", f]
+    return cmd
+
+
+def process_command(proc: ProcessSpec, files: list[str]) -> list[str]:
+    """Command line of one process of a layout: a node's own command, or a container's."""
+    if proc.remap_node_name is not None:
+        return node_command(proc.nodes[0], files)
+    cmd = [executable_path(proc), *proc.arguments, "--ros-args"]
     for f in files:
         cmd += ["--params-file", f]
     return cmd
@@ -83,6 +102,8 @@ class GraphProcess:
 def _parse(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--clock-mode", choices=CLOCK_MODES, default="lockstep")
+    parser.add_argument("--layout", choices=tuple(LAYOUTS), default=DEFAULT_LAYOUT,
+                        help="which nodes share a process (default: one process per node)")
     parser.add_argument("--params-file", action="append", default=[],
                         help="extra params file, loaded after the defaults (repeatable)")
     parser.add_argument("--duration-s", type=float, help="episode length, s")
@@ -134,17 +155,18 @@ def main(argv: list[str] | None = None) -> int:
     code = 0
     started = time.monotonic()
     try:
-        for spec in GRAPH:
-            if spec.hardware and args.no_sim_hardware:
-                continue
-            graph.start(spec.name, node_command(spec, files))
+        instrument_proc = None
+        for proc in processes(args.layout, sim_hardware=not args.no_sim_hardware):
+            graph.start(proc.name, process_command(proc, files))
+            if any(n.name == "instrument" for n in proc.nodes):
+                instrument_proc = proc.name
         while True:
             rclpy.spin_once(node, timeout_sec=0.1)
             exited = graph.exited()
             if stopping["signal"] is not None:
                 print("graph: interrupted, stopping the nodes", file=sys.stderr)
                 break
-            if exited.get("instrument") == 0:
+            if instrument_proc is not None and exited.get(instrument_proc) == 0:
                 # Give the supervisor a moment to publish the last result.
                 end = time.monotonic() + 2.0
                 expected = args.episodes or 1

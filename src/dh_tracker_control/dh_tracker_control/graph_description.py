@@ -2,6 +2,13 @@
 
 ``hardware`` nodes are the instrument side of the hardware contract; with
 ``use_sim_hardware`` false they are left out and real drivers provide their topics.
+
+A *layout* (:data:`LAYOUTS`) says which nodes share a process: ``separate`` (default) runs
+each node in its own process; ``sim_hardware`` runs the simulated instrument and stage in
+one container process (on real hardware the photon counter and galvo are one box too), so
+the stage/state hop stays inside the process; ``single`` runs all four nodes in one
+process (the fastest lockstep simulation). The nodes stay separate nodes with their own
+names and parameters in every layout. bench/bench_graph.py measures them.
 """
 
 from __future__ import annotations
@@ -9,7 +16,8 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-__all__ = ["CLOCK_MODES", "GRAPH", "NodeSpec", "config_dir", "params_files"]
+__all__ = ["CLOCK_MODES", "DEFAULT_LAYOUT", "GRAPH", "LAYOUTS", "NodeSpec", "ProcessSpec",
+           "config_dir", "params_files", "processes"]
 
 CLOCK_MODES = ("lockstep", "realtime")
 
@@ -30,6 +38,62 @@ GRAPH = (
     NodeSpec("dh_tracker_control", "tracker", "tracker"),
     NodeSpec("dh_tracker_control", "supervisor", "supervisor"),
 )
+
+
+@dataclass(frozen=True)
+class ProcessSpec:
+    """One process of a layout: a node's own executable, or a container of several."""
+
+    nodes: tuple[NodeSpec, ...]
+
+    @property
+    def name(self) -> str:
+        return "+".join(n.name for n in self.nodes)
+
+    @property
+    def package(self) -> str:
+        return self.nodes[0].package if len(self.nodes) == 1 else "dh_tracker_control"
+
+    @property
+    def executable(self) -> str:
+        return self.nodes[0].executable if len(self.nodes) == 1 else "container"
+
+    @property
+    def arguments(self) -> list[str]:
+        """Arguments before ``--ros-args``: the container's node names."""
+        return [] if len(self.nodes) == 1 else [n.name for n in self.nodes]
+
+    @property
+    def remap_node_name(self) -> str | None:
+        """The ``__node`` remapping of a single-node process (a container has none)."""
+        return self.nodes[0].name if len(self.nodes) == 1 else None
+
+
+_BY_NAME = {spec.name: spec for spec in GRAPH}
+
+#: which nodes share a process, per layout (names of GRAPH's nodes)
+LAYOUTS: dict[str, tuple[tuple[str, ...], ...]] = {
+    "separate": tuple((spec.name,) for spec in GRAPH),
+    "sim_hardware": (("instrument", "stage"), ("tracker",), ("supervisor",)),
+    "single": (("instrument", "stage", "tracker", "supervisor"),),
+}
+DEFAULT_LAYOUT = "separate"
+
+
+def processes(layout: str = DEFAULT_LAYOUT, sim_hardware: bool = True) -> list[ProcessSpec]:
+    """The processes of a layout; without ``sim_hardware`` the hardware nodes are left out.
+
+    Raises:
+        ValueError: for an unknown layout.
+    """
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout = {layout!r}; expected one of {', '.join(LAYOUTS)}")
+    out = []
+    for group in LAYOUTS[layout]:
+        nodes = tuple(_BY_NAME[n] for n in group if sim_hardware or not _BY_NAME[n].hardware)
+        if nodes:
+            out.append(ProcessSpec(nodes))
+    return out
 
 
 def config_dir() -> str:

@@ -46,7 +46,7 @@ from .ros_params import (
     validate_changes,
 )
 
-__all__ = ["INSTRUMENT_PARAMS", "Instrument", "main"]
+__all__ = ["INSTRUMENT_PARAMS", "Instrument", "finished", "main"]
 
 INSTRUMENT_PARAMS = (
     Param("seed", 0, "seed of episode 0's random streams; episode i uses seed + i", 0, 2**62),
@@ -339,13 +339,14 @@ class Instrument(Node):
         return (self._steady.now() - self._sent_at).nanoseconds > 300_000_000
 
 
-def _finished(node: Instrument) -> bool:
+def finished(node: Instrument) -> bool:
+    """Whether an instrument process may exit: episodes done and their messages out."""
     return node.done and bool(node.shutdown_when_done) and node.drained()
 
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run dh_tracker_sim instrument``."""
-    run_node(Instrument, args, finished=_finished)
+    run_node(Instrument, args, finished=finished)
 
 
 if __name__ == "__main__":
