@@ -3,27 +3,49 @@
 from __future__ import annotations
 
 import math
+import subprocess
 
 import numpy as np
 import pytest
+import yaml
+from conftest import GRAPH_YAML, INSTALL
 from geometry_msgs.msg import Point, PointStamped
 
 from dh_tracker_control.core import EpisodeConfig, estimate, next_command_nm, run_episodes
 from dh_tracker_control.core.tracker import ControllerConfig
+from dh_tracker_control.graph_description import LAYOUTS
 from dh_tracker_msgs.msg import EpisodeResult, PhotonScan
 from dh_tracker_sim import topics
 from dh_tracker_sim.conversions import point_to_nm
 
 DURATION_S = 1.0
 
-def run_lockstep(graph, seed=0, duration_s=DURATION_S, **instrument):
+def start_container(graph, nodes, **params_by_node):
+    """Start several nodes in one ``container`` process (a layout's shared process)."""
+    name = "+".join(nodes)
+    overrides = graph.tmp / f"{name}_{len(graph.procs)}.yaml"
+    overrides.write_text(yaml.safe_dump({node: {"ros__parameters": params}
+                                         for node, params in params_by_node.items()}))
+    cmd = [str(INSTALL / "dh_tracker_control/lib/dh_tracker_control/container"), *nodes,
+           "--ros-args", "--params-file", str(GRAPH_YAML), "--params-file", str(overrides)]
+    log = open(graph.tmp / f"{name}.log", "a")
+    graph.procs[name] = subprocess.Popen(cmd, env=graph.env, stdout=log,
+                                         stderr=subprocess.STDOUT)
+    return graph.procs[name]
+
+
+def run_lockstep(graph, seed=0, duration_s=DURATION_S, layout="separate", **instrument):
     graph.listen(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
     graph.listen(EpisodeResult, topics.EPISODE_RESULT, topics.EVENTS_QOS)
-    for name in ("stage", "tracker", "supervisor"):
-        graph.start(name)
     # tracker, supervisor and this test subscribe to the scans
-    graph.start("instrument", seed=seed, episode_duration_s=duration_s, min_scan_subscribers=3,
-                **instrument)
+    instrument = dict(seed=seed, episode_duration_s=duration_s, min_scan_subscribers=3,
+                      **instrument)
+    groups = sorted(LAYOUTS[layout], key=lambda g: "instrument" in g)   # instrument last
+    for group in groups:
+        if len(group) == 1:
+            graph.start(group[0], **(instrument if group[0] == "instrument" else {}))
+        else:
+            start_container(graph, group, instrument=instrument)
     graph.wait_for(lambda: graph.received(topics.EPISODE_RESULT), 60, "the episode result")
     scans = int(round(duration_s * 2000))
     # The test's own subscriber shares a busy process: allow it to miss a few scans (the
@@ -47,6 +69,24 @@ def test_lockstep_graph_tracks_and_equals_the_reference_runner(graph):
     np.testing.assert_allclose(centres, ref.trace.stage_nm[0][index], rtol=0, atol=1e-6)
     assert result.error_xy * 1e9 == pytest.approx(ref.metrics.error_xy_nm[0], rel=1e-9)
     assert result.mean_counts_per_scan == pytest.approx(ref.metrics.mean_counts_per_scan[0])
+
+@pytest.mark.parametrize("layout", ["sim_hardware", "single"])
+def test_every_layout_runs_the_same_lockstep_episode(graph, layout):
+    """Nodes sharing a process (a container) still exchange every message over their topics:
+    the episode is the reference runner's, count for count."""
+    result, index, counts, centres = run_lockstep(graph, seed=5, duration_s=0.5, layout=layout)
+    assert not result.lost and result.tracking_time == pytest.approx(0.5)
+    ref = run_episodes(EpisodeConfig(duration_s=0.5), [5], record=True)
+    np.testing.assert_array_equal(counts, ref.trace.counts[0][index])
+    np.testing.assert_allclose(centres, ref.trace.stage_nm[0][index], rtol=0, atol=1e-6)
+    assert result.error_xy * 1e9 == pytest.approx(ref.metrics.error_xy_nm[0], rel=1e-9)
+
+
+def test_container_refuses_unknown_nodes(graph):
+    proc = start_container(graph, ("instrument", "camera"))
+    assert proc.wait(20) == 2
+    assert "camera" in graph.log("instrument+camera")
+
 
 def test_same_seed_same_episode_in_two_graph_runs(graph, tmp_path):
     _, index_a, counts_a, centres_a = run_lockstep(graph, seed=11, duration_s=0.5)

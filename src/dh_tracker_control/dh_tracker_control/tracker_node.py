@@ -120,6 +120,10 @@ class Tracker(Node):
         point = cmd.point
         point.x, point.y, point.z = x / 1e9, y / 1e9, z / 1e9
         self._send_command(cmd)
+        if not self._estimate_pub.get_subscription_count():
+            # Volatile topic: a message nobody is matched to reaches no one; skip building it.
+            self.scans_used += 1
+            return
         out = self._estimate_msg
         out.header = msg.header
         out.scan_index = msg.scan_index

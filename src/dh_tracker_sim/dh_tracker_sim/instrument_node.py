@@ -249,7 +249,7 @@ class Instrument(Node):
         point.x, point.y, point.z = particle[0] / 1e9, particle[1] / 1e9, particle[2] / 1e9
         truth.header.stamp.sec, truth.header.stamp.nanosec = sec, nanosec
         self._send_truth(truth)
-        if self._clock_pub is not None:
+        if self._clock_pub is not None and self._clock_pub.get_subscription_count():
             clock = self._clock_msg.clock
             clock.sec, clock.nanosec = sec, nanosec
             self._clock_pub.publish(self._clock_msg)

@@ -9,6 +9,7 @@ values and refuses the change with the configuration's error message if it is in
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import time
@@ -260,8 +261,18 @@ def run_nodes(nodes: Sequence[tuple[Callable[[], Node], Callable[[Node], bool] |
             executor.add_node(node)
         watched = [(node, done) for node, (_, done) in zip(created, nodes, strict=True)
                    if done is not None]
-        while rclpy.ok() and not (watched and all(done(node) for node, done in watched)):
+        # Everything allocated so far lives as long as the process: keep it out of the
+        # garbage collector's generations, so collections during the loop stay short.
+        gc.collect()
+        gc.freeze()
+        next_check = 0.0
+        while True:
             executor.spin_once(timeout_sec=0.1)
+            now = time.monotonic()
+            if now >= next_check:   # at most every 20 ms, not after every message
+                next_check = now + 0.02
+                if not rclpy.ok() or (watched and all(done(node) for node, done in watched)):
+                    break
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ConfigError, InvalidParameterValueException, ParameterException) as error:

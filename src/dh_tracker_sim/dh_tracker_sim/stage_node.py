@@ -9,8 +9,10 @@ answering scan k reaches the instrument before it measures scan k+1.
 
 * ``lockstep``: nothing else happens; time stands still between commands.
 * ``realtime``: in addition, a timer at ``rate_hz`` keeps stepping the model and
-  publishing the state in every period without a command, so the stage holds (or, with a
-  lag, settles at) its target when commands stop.
+  publishing the state in every period without a command, so the stage settles at its
+  target with a lag when commands stop. An ideal stage (both bandwidths 0) is at its
+  (clipped) target after each command and has nothing to step in between: its timer is
+  paused (no 2 kHz wake-ups) until a parameter change gives it a lag.
 """
 
 from __future__ import annotations
@@ -72,8 +74,9 @@ class Stage(Node):
                                  timing.wrap("on_command", self._on_command), topics.LOOP_QOS)
         self._lockstep = values["clock_mode"] == "lockstep"
         if not self._lockstep:
-            self.create_timer(self._period_s, timing.wrap("tick", self._tick),
-                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self._timer = self.create_timer(self._period_s, timing.wrap("tick", self._tick),
+                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self._pause_timer_if_ideal()
         self._publish()   # latched: late subscribers learn where the stage is
         self.get_logger().info(f"stage ready: {values['clock_mode']}, "
                                f"bandwidth xy {self._config.bandwidth_xy_hz:g} Hz, "
@@ -82,6 +85,17 @@ class Stage(Node):
     def _apply(self, config: object, values: dict[str, Any]) -> None:
         self._config = config  # type: ignore[assignment]
         self._frame = str(values["frame_id"])
+        self._pause_timer_if_ideal()
+
+    def _pause_timer_if_ideal(self) -> None:
+        timer = getattr(self, "_timer", None)
+        if timer is None:
+            return
+        ideal = self._config.lag_factors(self._period_s) == (1.0, 1.0)
+        if ideal and not timer.is_canceled():
+            timer.cancel()
+        elif not ideal and timer.is_canceled():
+            timer.reset()
 
     def _step(self) -> None:
         config = self._config
