@@ -58,9 +58,9 @@ def loadavg() -> str:
 
 
 def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
-        py_spy: Path | None) -> dict:
+        py_spy: Path | None, nice: bool = True) -> dict:
     """One episode of one variant; returns its numbers."""
-    tag = f"{layout}_{executor}_{mode}"
+    tag = f"{layout}_{executor}{'' if nice else '_flat'}_{mode}"
     profile = tmp / tag
     env = dict(os.environ, ROS_DOMAIN_ID=os.environ.get("DH_BENCH_DOMAIN", "91"),
                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", DH_TRACKER_EXECUTOR=executor,
@@ -104,7 +104,7 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
     load_before = loadavg()
     logs = {n: open(tmp / f"{tag}_{n}.log", "w") for n in procs}
     for name, proc in procs.items():
-        running[name] = subprocess.Popen(process_command(proc, files), env=env,
+        running[name] = subprocess.Popen(process_command(proc, files, nice=nice), env=env,
                                          stdout=logs[name], stderr=subprocess.STDOUT)
     instrument = next(n for n, p in procs.items() if any(s.name == "instrument"
                                                          for s in p.nodes))
@@ -143,7 +143,7 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
     rclpy.try_shutdown(context=context)
 
     timings = {f.stem: json.loads(f.read_text()) for f in sorted(profile.glob("*.json"))}
-    out: dict = {"layout": layout, "executor": executor, "mode": mode,
+    out: dict = {"layout": layout, "executor": executor, "niceness": nice, "mode": mode,
                  "simulated_s": duration_s, "processes": list(procs),
                  "loadavg_before": load_before, "loadavg_after": loadavg()}
     inst = timings.get("instrument", {})
@@ -178,7 +178,8 @@ def summary_line(r: dict) -> str:
     cpu = ", ".join(f"{n} {100 * c:.0f}%" for n, c in r.get("cpu_fraction_per_process",
                                                             {}).items())
     lat = r.get("latency_us", {})
-    head = f"{r['layout']:>12s}:{r['executor']:<6s} {r['mode']:<8s}"
+    variant = f"{r['layout']}:{r['executor']}{'' if r['niceness'] else ':flat'}"
+    head = f"{variant:>19s} {r['mode']:<8s}"
     lat_text = (f"latency p50 {lat.get('p50_us', float('nan')):.0f} "
                 f"p99 {lat.get('p99_us', float('nan')):.0f} "
                 f"max {lat.get('max_us', float('nan')):.0f} us")
@@ -197,17 +198,18 @@ def main() -> int:
     parser.add_argument("--realtime-s", type=float, default=60.0,
                         help="length of each real-time episode (0: skip), s")
     parser.add_argument("--variants", default=DEFAULT_VARIANTS,
-                        help=f"layout:executor,... (layouts: {', '.join(LAYOUTS)}; "
-                             "executors: events, single)")
+                        help=f"layout:executor[:flat],... (layouts: {', '.join(LAYOUTS)}; "
+                             "executors: events, single; flat: every process at nice 0)")
     parser.add_argument("--py-spy", type=Path, help="also record py-spy profiles (raw "
                         "collapsed stacks) of every process of each lockstep run here")
     parser.add_argument("--out", default=str(ROOT / "bench/results/graph.json"))
     args = parser.parse_args()
     variants = [tuple(v.split(":")) for v in args.variants.split(",")]
     for v in variants:
-        if len(v) != 2 or v[0] not in LAYOUTS or v[1] not in ("events", "single"):
-            parser.error(f"variant {':'.join(v)!r}; expected layout:executor with a layout "
-                         f"among {', '.join(LAYOUTS)} and executor events or single")
+        if not 2 <= len(v) <= 3 or v[0] not in LAYOUTS or v[1] not in ("events", "single") \
+                or v[2:] not in ((), ("flat",)):
+            parser.error(f"variant {':'.join(v)!r}; expected layout:executor[:flat] with a "
+                         f"layout among {', '.join(LAYOUTS)} and executor events or single")
     results = {"nproc": os.cpu_count(), "started": time.strftime("%Y-%m-%dT%H:%M:%SZ",
                                                                  time.gmtime()),
                "command": " ".join(sys.argv), "runs": []}
@@ -215,9 +217,9 @@ def main() -> int:
         for mode, duration in (("lockstep", args.lockstep_s), ("realtime", args.realtime_s)):
             if duration <= 0:
                 continue
-            for layout, executor in variants:
+            for layout, executor, *flat in variants:
                 spy = args.py_spy if mode == "lockstep" else None
-                r = run(layout, executor, mode, duration, Path(tmp), spy)
+                r = run(layout, executor, mode, duration, Path(tmp), spy, nice=not flat)
                 results["runs"].append(r)
                 print(summary_line(r), f"[load {r['loadavg_before']}]", flush=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

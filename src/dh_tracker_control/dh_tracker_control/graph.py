@@ -52,11 +52,13 @@ def node_command(spec: NodeSpec, files: list[str]) -> list[str]:
     return cmd
 
 
-def process_command(proc: ProcessSpec, files: list[str]) -> list[str]:
-    """Command line of one process of a layout: a node's own command, or a container's."""
+def process_command(proc: ProcessSpec, files: list[str], *, nice: bool = True) -> list[str]:
+    """Command line of one process of a layout: a node's own command, or a container's,
+    behind ``nice -n N`` for a process of lower priority (unless ``nice`` is false)."""
+    prefix = proc.prefix if nice else []
     if proc.remap_node_name is not None:
-        return node_command(proc.nodes[0], files)
-    cmd = [executable_path(proc), *proc.arguments, "--ros-args"]
+        return prefix + node_command(proc.nodes[0], files)
+    cmd = [*prefix, executable_path(proc), *proc.arguments, "--ros-args"]
     for f in files:
         cmd += ["--params-file", f]
     return cmd

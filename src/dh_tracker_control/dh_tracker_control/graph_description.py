@@ -30,13 +30,16 @@ class NodeSpec:
     executable: str
     name: str
     hardware: bool = False
+    #: niceness of its process: the supervisor only listens, so it yields the CPU to the
+    #: loop's nodes (on 2 cores its wake-ups otherwise delay the tracker and stage)
+    nice: int = 0
 
 
 GRAPH = (
     NodeSpec("dh_tracker_sim", "instrument", "instrument", hardware=True),
     NodeSpec("dh_tracker_sim", "stage", "stage", hardware=True),
     NodeSpec("dh_tracker_control", "tracker", "tracker"),
-    NodeSpec("dh_tracker_control", "supervisor", "supervisor"),
+    NodeSpec("dh_tracker_control", "supervisor", "supervisor", nice=10),
 )
 
 
@@ -62,6 +65,16 @@ class ProcessSpec:
     def arguments(self) -> list[str]:
         """Arguments before ``--ros-args``: the container's node names."""
         return [] if len(self.nodes) == 1 else [n.name for n in self.nodes]
+
+    @property
+    def nice(self) -> int:
+        """Niceness of the process: that of its most urgent node."""
+        return min(n.nice for n in self.nodes)
+
+    @property
+    def prefix(self) -> list[str]:
+        """Command prefix that sets the niceness (``nice -n N``), empty for 0."""
+        return ["nice", "-n", str(self.nice)] if self.nice else []
 
     @property
     def remap_node_name(self) -> str | None:

@@ -24,7 +24,8 @@ def _nodes(context):
     # A container hosts several nodes under their own names: no name remapping for it.
     return [
         Node(package=proc.package, executable=proc.executable, name=proc.remap_node_name,
-             arguments=proc.arguments, parameters=files, output="screen")
+             arguments=proc.arguments, parameters=files, output="screen",
+             prefix=" ".join(proc.prefix) or None)
         for proc in processes(layout, sim_hardware=sim)
     ]
 

@@ -212,7 +212,7 @@ class CallbackTiming:
         return path
 
 
-def make_executor() -> Any:
+def make_executor(context: Any = None) -> Any:
     """The executor the nodes spin in.
 
     rclpy's EventsExecutor (experimental in Jazzy, C++ event queue) when present: it cuts
@@ -227,8 +227,8 @@ def make_executor() -> Any:
         except ImportError:
             pass
         else:
-            return EventsExecutor()
-    return SingleThreadedExecutor()
+            return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
