@@ -154,6 +154,12 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
         out["episode_wall_s"] = wall
         out["cpu_fraction_per_process"] = {n: (cpu1[n] - cpu0[n]) / wall
                                            for n in cpu1 if n in cpu0}
+        # CPU time per scan over all processes: what the graph costs, whatever the load
+        # (2 cores give at most 2e6 / this scans per second).
+        scans = timings.get("instrument", {}).get("scans_sent") or 0
+        if scans:
+            out["cpu_us_per_scan"] = sum(cpu1[n] - cpu0[n] for n in cpu1 if n in cpu0) \
+                / scans * 1e6
     out["scans_published"] = inst.get("scans_published")
     if results:
         r = results[0]
@@ -185,10 +191,11 @@ def summary_line(r: dict) -> str:
                 f"max {lat.get('max_us', float('nan')):.0f} us")
     if r["mode"] == "lockstep":
         return f"{head} {r.get('speed_x_realtime') or float('nan'):.2f}x real time, {lat_text}; " \
-               f"CPU {cpu}"
+               f"CPU {cpu}, {r.get('cpu_us_per_scan', float('nan')):.0f} us per scan"
     return (f"{head} {r.get('scan_rate_hz') or float('nan'):.1f} scans/s, {lat_text}, "
             f"fresh {100 * r.get('fresh_fraction', 0):.1f}%, dropped {r.get('scans_dropped')}, "
-            f"{'lost' if r.get('episode', {}).get('lost') else 'tracked'}; CPU {cpu}")
+            f"{'lost' if r.get('episode', {}).get('lost') else 'tracked'}; CPU {cpu}, "
+            f"{r.get('cpu_us_per_scan', float('nan')):.0f} us per scan")
 
 
 def main() -> int:
