@@ -24,7 +24,14 @@ from rclpy.node import Node
 
 from dh_tracker_msgs.msg import PhotonScan, TrackerEstimate
 from dh_tracker_sim import topics
-from dh_tracker_sim.ros_params import CallbackTiming, Param, declare, run_node, validate_changes
+from dh_tracker_sim.ros_params import (
+    CallbackTiming,
+    Param,
+    declare,
+    queue_qos,
+    run_node,
+    validate_changes,
+)
 
 from .core.tracker import ControllerConfig, SingleScanEstimator
 
@@ -42,6 +49,9 @@ TRACKER_PARAMS = (
           "k_theta assumed to report z_error = -theta_hat / k_theta, rad/nm", 1e-9, 10.0),
     Param("min_total_counts", 0,
           "scans with fewer counts hold the stage (lock_state ACQUIRING)", 0, 2**31),
+    Param("scan_queue_depth", 1000,
+          "photon_scan messages kept for the tracker (1: always act on the newest scan, "
+          "as real time wants; lockstep has one scan in flight)", 1, 100_000, read_only=True),
 )
 
 
@@ -90,7 +100,8 @@ class Tracker(Node):
         self._send_command = timing.wrap("publish stage/command", self._command_pub.publish)
         self._send_estimate = timing.wrap("publish tracker/estimate", self._estimate_pub.publish)
         self.create_subscription(PhotonScan, topics.PHOTON_SCAN,
-                                 timing.wrap("on_scan", self._on_scan), topics.LOOP_QOS)
+                                 timing.wrap("on_scan", self._on_scan),
+                                 queue_qos(int(values["scan_queue_depth"])))
         self.scans_used = 0
         self.scans_dropped = 0
         self.get_logger().info(f"tracker ready: gains {self._config.gains.tolist()}")

@@ -30,8 +30,8 @@ from rclpy.parameter import Parameter
 
 from .core.validation import ConfigError
 
-__all__ = ["M_PER_NM", "CallbackTiming", "Param", "declare", "make_executor", "run_node",
-           "run_nodes", "validate_changes"]
+__all__ = ["M_PER_NM", "CallbackTiming", "Param", "declare", "make_executor", "queue_qos",
+           "run_node", "run_nodes", "validate_changes"]
 
 #: environment variable naming a folder: nodes then write per-callback timings there
 PROFILE_ENV = "DH_TRACKER_PROFILE"
@@ -121,6 +121,17 @@ def validate_changes(node: Node, params: Sequence[Param],
         return SetParametersResult(successful=True)
 
     node.add_on_set_parameters_callback(on_set)
+
+
+def queue_qos(depth: int) -> Any:
+    """topics.LOOP_QOS (reliable, volatile) with another keep-last depth, for a subscriber
+    that wants only the newest messages (depth 1) rather than every one."""
+    from rclpy.qos import QoSProfile
+
+    from .topics import LOOP_QOS
+
+    return QoSProfile(history=LOOP_QOS.history, depth=depth, reliability=LOOP_QOS.reliability,
+                      durability=LOOP_QOS.durability)
 
 
 class CallbackTiming:

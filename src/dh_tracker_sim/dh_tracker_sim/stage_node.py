@@ -28,7 +28,7 @@ from rclpy.node import Node
 from . import topics
 from .core.config import StageConfig
 from .core.physics import stage_step_nm
-from .ros_params import CallbackTiming, Param, declare, run_node, validate_changes
+from .ros_params import CallbackTiming, Param, declare, queue_qos, run_node, validate_changes
 
 __all__ = ["STAGE_PARAMS", "Stage", "main"]
 
@@ -42,6 +42,10 @@ STAGE_PARAMS = (
     Param("clock_mode", "lockstep", "answer each command (lockstep) or run on a timer",
           choices=("lockstep", "realtime"), read_only=True),
     Param("frame_id", "stage", "frame of the published state"),
+    Param("command_queue_depth", 1000,
+          "stage/command messages kept for the stage (1: always realise the newest command, "
+          "as real time wants; lockstep has one command in flight)", 1, 100_000,
+          read_only=True),
 )
 
 
@@ -71,7 +75,8 @@ class Stage(Node):
         self._timing = timing = CallbackTiming.from_env(self.get_name())
         self._send_state = timing.wrap("publish stage/state", self._state_pub.publish)
         self.create_subscription(PointStamped, topics.STAGE_COMMAND,
-                                 timing.wrap("on_command", self._on_command), topics.LOOP_QOS)
+                                 timing.wrap("on_command", self._on_command),
+                                 queue_qos(int(values["command_queue_depth"])))
         self._lockstep = values["clock_mode"] == "lockstep"
         if not self._lockstep:
             self._timer = self.create_timer(self._period_s, timing.wrap("tick", self._tick),
