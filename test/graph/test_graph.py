@@ -70,7 +70,7 @@ def test_lockstep_graph_tracks_and_equals_the_reference_runner(graph):
     assert result.error_xy * 1e9 == pytest.approx(ref.metrics.error_xy_nm[0], rel=1e-9)
     assert result.mean_counts_per_scan == pytest.approx(ref.metrics.mean_counts_per_scan[0])
 
-@pytest.mark.parametrize("layout", ["sim_hardware", "single"])
+@pytest.mark.parametrize("layout", ["sim_hardware", "tracker_apart", "single"])
 def test_every_layout_runs_the_same_lockstep_episode(graph, layout):
     """Nodes sharing a process (a container) still exchange every message over their topics:
     the episode is the reference runner's, count for count."""

@@ -6,8 +6,11 @@
 A *layout* (:data:`LAYOUTS`) says which nodes share a process: ``separate`` (default) runs
 each node in its own process; ``sim_hardware`` runs the simulated instrument and stage in
 one container process (on real hardware the photon counter and galvo are one box too), so
-the stage/state hop stays inside the process; ``single`` runs all four nodes in one
-process (the fastest lockstep simulation). The nodes stay separate nodes with their own
+the stage/state hop stays inside the process; ``tracker_apart`` also puts the supervisor
+(sim-only, it only listens) into that process, so the tracker, the one node that is the
+same on real hardware, is the only other process and a scan crosses processes only twice
+(photon_scan out, stage/command back); ``single`` runs all four nodes in one process (the
+fastest lockstep simulation). The nodes stay separate nodes with their own
 names and parameters in every layout. bench/bench_graph.py measures them.
 """
 
@@ -88,6 +91,7 @@ _BY_NAME = {spec.name: spec for spec in GRAPH}
 LAYOUTS: dict[str, tuple[tuple[str, ...], ...]] = {
     "separate": tuple((spec.name,) for spec in GRAPH),
     "sim_hardware": (("instrument", "stage"), ("tracker",), ("supervisor",)),
+    "tracker_apart": (("instrument", "stage", "supervisor"), ("tracker",)),
     "single": (("instrument", "stage", "tracker", "supervisor"),),
 }
 DEFAULT_LAYOUT = "separate"
