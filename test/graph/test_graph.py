@@ -193,3 +193,25 @@ def test_restarted_tracker_reacquires_and_episode_is_unchanged(graph):
     # the episode is the uninterrupted one.
     ref = run_episodes(EpisodeConfig(duration_s=2.0), [21])
     assert result.error_xy * 1e9 == pytest.approx(ref.metrics.error_xy_nm[0], rel=1e-9)
+
+
+def test_layouts_place_every_node_once_and_leave_out_hardware_on_request():
+    from dh_tracker_control.graph import process_command
+    from dh_tracker_control.graph_description import GRAPH, processes
+
+    names = sorted(spec.name for spec in GRAPH)
+    for layout in LAYOUTS:
+        procs = processes(layout)
+        assert sorted(n.name for p in procs for n in p.nodes) == names
+        real = processes(layout, sim_hardware=False)
+        assert sorted(n.name for p in real for n in p.nodes) == ["supervisor", "tracker"]
+    single = processes("single")[0]
+    cmd = process_command(single, ["a.yaml"])
+    assert cmd[-7:] == ["instrument", "stage", "tracker", "supervisor", "--ros-args",
+                        "--params-file", "a.yaml"]
+    assert "__node:=" not in " ".join(cmd)          # each node keeps its own name
+    supervisor = next(p for p in processes("separate") if p.name == "supervisor")
+    assert process_command(supervisor, [])[:3] == ["nice", "-n", "10"]
+    assert process_command(supervisor, [], nice=False)[0].endswith("supervisor")
+    with pytest.raises(ValueError, match="layout = 'stacked'"):
+        processes("stacked")
