@@ -2,6 +2,16 @@
 
 ``hardware`` nodes are the instrument side of the hardware contract; with
 ``use_sim_hardware`` false they are left out and real drivers provide their topics.
+
+A *layout* (:data:`LAYOUTS`) says which nodes share a process: ``separate`` (default) runs
+each node in its own process; ``sim_hardware`` runs the simulated instrument and stage in
+one container process (on real hardware the photon counter and galvo are one box too), so
+the stage/state hop stays inside the process; ``tracker_apart`` also puts the supervisor
+(sim-only, it only listens) into that process, so the tracker, the one node that is the
+same on real hardware, is the only other process and a scan crosses processes only twice
+(photon_scan out, stage/command back); ``single`` runs all four nodes in one process (the
+fastest lockstep simulation). The nodes stay separate nodes with their own
+names and parameters in every layout. bench/bench_graph.py measures them.
 """
 
 from __future__ import annotations
@@ -9,7 +19,8 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-__all__ = ["CLOCK_MODES", "GRAPH", "RECORDER", "NodeSpec", "config_dir", "params_files"]
+__all__ = ["CLOCK_MODES", "DEFAULT_LAYOUT", "GRAPH", "LAYOUTS", "RECORDER", "NodeSpec",
+           "ProcessSpec", "config_dir", "params_files", "processes"]
 
 CLOCK_MODES = ("lockstep", "realtime")
 
@@ -22,17 +33,87 @@ class NodeSpec:
     executable: str
     name: str
     hardware: bool = False
+    #: niceness of its process: the supervisor only listens, so it yields the CPU to the
+    #: loop's nodes (on 2 cores its wake-ups otherwise delay the tracker and stage)
+    nice: int = 0
 
 
 GRAPH = (
     NodeSpec("dh_tracker_sim", "instrument", "instrument", hardware=True),
     NodeSpec("dh_tracker_sim", "stage", "stage", hardware=True),
     NodeSpec("dh_tracker_control", "tracker", "tracker"),
-    NodeSpec("dh_tracker_control", "supervisor", "supervisor"),
+    NodeSpec("dh_tracker_control", "supervisor", "supervisor", nice=10),
 )
 
 #: the optional bag recorder (``graph --record DIR``); not part of the launch file's graph
 RECORDER = NodeSpec("dh_tracker_bag", "recorder", "recorder")
+
+
+@dataclass(frozen=True)
+class ProcessSpec:
+    """One process of a layout: a node's own executable, or a container of several."""
+
+    nodes: tuple[NodeSpec, ...]
+
+    @property
+    def name(self) -> str:
+        return "+".join(n.name for n in self.nodes)
+
+    @property
+    def package(self) -> str:
+        return self.nodes[0].package if len(self.nodes) == 1 else "dh_tracker_control"
+
+    @property
+    def executable(self) -> str:
+        return self.nodes[0].executable if len(self.nodes) == 1 else "container"
+
+    @property
+    def arguments(self) -> list[str]:
+        """Arguments before ``--ros-args``: the container's node names."""
+        return [] if len(self.nodes) == 1 else [n.name for n in self.nodes]
+
+    @property
+    def nice(self) -> int:
+        """Niceness of the process: that of its most urgent node."""
+        return min(n.nice for n in self.nodes)
+
+    @property
+    def prefix(self) -> list[str]:
+        """Command prefix that sets the niceness (``nice -n N``), empty for 0."""
+        return ["nice", "-n", str(self.nice)] if self.nice else []
+
+    @property
+    def remap_node_name(self) -> str | None:
+        """The ``__node`` remapping of a single-node process (a container has none)."""
+        return self.nodes[0].name if len(self.nodes) == 1 else None
+
+
+_BY_NAME = {spec.name: spec for spec in GRAPH}
+
+#: which nodes share a process, per layout (names of GRAPH's nodes)
+LAYOUTS: dict[str, tuple[tuple[str, ...], ...]] = {
+    "separate": tuple((spec.name,) for spec in GRAPH),
+    "sim_hardware": (("instrument", "stage"), ("tracker",), ("supervisor",)),
+    "tracker_apart": (("instrument", "stage", "supervisor"), ("tracker",)),
+    "single": (("instrument", "stage", "tracker", "supervisor"),),
+}
+DEFAULT_LAYOUT = "separate"
+
+
+def processes(layout: str = DEFAULT_LAYOUT, sim_hardware: bool = True) -> list[ProcessSpec]:
+    """The processes of a layout; without ``sim_hardware`` the hardware nodes are left out.
+
+    Raises:
+        ValueError: for an unknown layout.
+    """
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout = {layout!r}; expected one of {', '.join(LAYOUTS)}")
+    out = []
+    for group in LAYOUTS[layout]:
+        nodes = tuple(_BY_NAME[n] for n in group if sim_hardware or not _BY_NAME[n].hardware)
+        if nodes:
+            out.append(ProcessSpec(nodes))
+    return out
 
 
 def config_dir() -> str:

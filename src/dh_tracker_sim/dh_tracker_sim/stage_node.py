@@ -9,12 +9,15 @@ answering scan k reaches the instrument before it measures scan k+1.
 
 * ``lockstep``: nothing else happens; time stands still between commands.
 * ``realtime``: in addition, a timer at ``rate_hz`` keeps stepping the model and
-  publishing the state in every period without a command, so the stage holds (or, with a
-  lag, settles at) its target when commands stop.
+  publishing the state in every period without a command, so the stage settles at its
+  target with a lag when commands stop. An ideal stage (both bandwidths 0) is at its
+  (clipped) target after each command and has nothing to step in between: its timer is
+  paused (no 2 kHz wake-ups) until a parameter change gives it a lag.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -23,10 +26,9 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from . import topics
-from .conversions import nm_to_point, point_to_nm
 from .core.config import StageConfig
 from .core.physics import stage_step_nm
-from .ros_params import Param, declare, run_node, validate_changes
+from .ros_params import CallbackTiming, Param, declare, queue_qos, run_node, validate_changes
 
 __all__ = ["STAGE_PARAMS", "Stage", "main"]
 
@@ -40,6 +42,10 @@ STAGE_PARAMS = (
     Param("clock_mode", "lockstep", "answer each command (lockstep) or run on a timer",
           choices=("lockstep", "realtime"), read_only=True),
     Param("frame_id", "stage", "frame of the published state"),
+    Param("command_queue_depth", 1000,
+          "stage/command messages kept for the stage (1: always realise the newest command, "
+          "as real time wants; lockstep has one command in flight)", 1, 100_000,
+          read_only=True),
 )
 
 
@@ -64,13 +70,18 @@ class Stage(Node):
         self._target_nm = np.zeros(3)
         self._commanded = False   # a command was answered in the current timer period
         self._stamp = self.get_clock().now().to_msg()
+        self._state_msg = PointStamped()   # reused: publish copies it
         self._state_pub = self.create_publisher(PointStamped, topics.STAGE_STATE, topics.STATE_QOS)
-        self.create_subscription(PointStamped, topics.STAGE_COMMAND, self._on_command,
-                                 topics.LOOP_QOS)
+        self._timing = timing = CallbackTiming.from_env(self.get_name())
+        self._send_state = timing.wrap("publish stage/state", self._state_pub.publish)
+        self.create_subscription(PointStamped, topics.STAGE_COMMAND,
+                                 timing.wrap("on_command", self._on_command),
+                                 queue_qos(int(values["command_queue_depth"])))
         self._lockstep = values["clock_mode"] == "lockstep"
         if not self._lockstep:
-            self.create_timer(self._period_s, self._tick,
-                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self._timer = self.create_timer(self._period_s, timing.wrap("tick", self._tick),
+                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self._pause_timer_if_ideal()
         self._publish()   # latched: late subscribers learn where the stage is
         self.get_logger().info(f"stage ready: {values['clock_mode']}, "
                                f"bandwidth xy {self._config.bandwidth_xy_hz:g} Hz, "
@@ -79,20 +90,44 @@ class Stage(Node):
     def _apply(self, config: object, values: dict[str, Any]) -> None:
         self._config = config  # type: ignore[assignment]
         self._frame = str(values["frame_id"])
+        self._pause_timer_if_ideal()
+
+    def _pause_timer_if_ideal(self) -> None:
+        timer = getattr(self, "_timer", None)
+        if timer is None:
+            return
+        ideal = self._config.lag_factors(self._period_s) == (1.0, 1.0)
+        if ideal and not timer.is_canceled():
+            timer.cancel()
+        elif not ideal and timer.is_canceled():
+            timer.reset()
 
     def _step(self) -> None:
-        lag_xy, lag_z = self._config.lag_factors(self._period_s)
-        self._position_nm = stage_step_nm(self._position_nm, self._target_nm, lag_xy, lag_z,
-                                          self._config.travel_xy_nm, self._config.travel_z_nm)
+        config = self._config
+        lag_xy, lag_z = config.lag_factors(self._period_s)
+        target = self._target_nm
+        if lag_xy == 1.0 and lag_z == 1.0:
+            # stage_step_nm's ideal-actuator case (the position is the clipped command) in
+            # Python floats: min/max give np.clip's values for finite numbers.
+            txy, tz = config.travel_xy_nm, config.travel_z_nm
+            self._position_nm = np.array([min(max(target[0], -txy), txy),
+                                          min(max(target[1], -txy), txy),
+                                          min(max(target[2], -tz), tz)])
+            return
+        self._position_nm = stage_step_nm(self._position_nm, target, lag_xy, lag_z,
+                                          config.travel_xy_nm, config.travel_z_nm)
 
     def _publish(self) -> None:
-        msg = PointStamped(point=nm_to_point(self._position_nm))
+        msg = self._state_msg
+        point, (x, y, z) = msg.point, self._position_nm.tolist()
+        point.x, point.y, point.z = x / 1e9, y / 1e9, z / 1e9
         msg.header.stamp, msg.header.frame_id = self._stamp, self._frame
-        self._state_pub.publish(msg)
+        self._send_state(msg)
 
     def _on_command(self, msg: PointStamped) -> None:
-        target = point_to_nm(msg.point)
-        if not np.all(np.isfinite(target)):
+        point = msg.point
+        target = [point.x * 1e9, point.y * 1e9, point.z * 1e9]
+        if not all(map(math.isfinite, target)):
             self.get_logger().error(f"dropping non-finite stage command {target} nm",
                                     throttle_duration_sec=1.0)
             return
@@ -109,6 +144,9 @@ class Stage(Node):
         self._step()
         self._publish()
 
+    def destroy_node(self) -> None:
+        self._timing.write()
+        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> None:
