@@ -162,7 +162,7 @@ def test_episode_bag_topics_and_qos_are_the_graphs():
              "ground_truth": topics.GROUND_TRUTH, "episode_event": topics.EPISODE_EVENT,
              "episode_result": topics.EPISODE_RESULT}
     assert episode_bags.TOPICS == {k: "/" + v for k, v in names.items()}
-    qos = {"photon_scan": topics.LOOP_QOS, "stage_state": topics.STATE_QOS,
+    qos = {"photon_scan": topics.LOOP_QOS, "stage_state": topics.STATE_PUBLISHER_QOS,
            "episode_event": topics.EVENTS_QOS}
     for key, profile in qos.items():
         mine, graph = episode_bags._QOS[key], to_bag_qos(profile)

@@ -70,7 +70,7 @@ _LOOP = make_qos(depth=1000)
 _QOS = {
     "photon_scan": _LOOP, "stage_command": _LOOP, "tracker_estimate": _LOOP,
     "ground_truth": _LOOP,
-    "stage_state": make_qos(depth=1, transient_local=True),
+    "stage_state": make_qos(depth=1000, transient_local=True),
     "episode_event": make_qos(depth=100, transient_local=True),
     "episode_result": make_qos(depth=100, transient_local=True),
 }

@@ -71,7 +71,8 @@ class Stage(Node):
         self._commanded = False   # a command was answered in the current timer period
         self._stamp = self.get_clock().now().to_msg()
         self._state_msg = PointStamped()   # reused: publish copies it
-        self._state_pub = self.create_publisher(PointStamped, topics.STAGE_STATE, topics.STATE_QOS)
+        self._state_pub = self.create_publisher(PointStamped, topics.STAGE_STATE,
+                                                topics.STATE_PUBLISHER_QOS)
         self._timing = timing = CallbackTiming.from_env(self.get_name())
         self._send_state = timing.wrap("publish stage/state", self._state_pub.publish)
         self.create_subscription(PointStamped, topics.STAGE_COMMAND,

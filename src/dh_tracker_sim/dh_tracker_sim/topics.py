@@ -15,8 +15,10 @@ LOOP: reliable, keep last 1000, volatile. Lockstep needs every message (a lost s
 stall the loop until the re-send timeout); on loopback reliability costs little. A reliable
 keep-last writer overwrites samples a slow reader has not acknowledged, so the depth (0.5 s
 at 2 kHz) is what lets a busy subscriber (supervisor, recorder) keep every message.
-STATE: reliable, keep last 1, transient local: a node that starts late still gets the
-current stage position, as from a latched topic.
+STATE: reliable, transient local: a node that starts late still gets the current stage
+position, as from a latched topic. The stage's writer keeps the last 1000 states
+(STATE_PUBLISHER_QOS), so that a reader that falls behind (a recorder) still gets every one;
+the loop's readers keep only the newest (depth 1).
 EVENTS: reliable, keep last 100, transient local: episode events and results survive a
 subscriber that joins late.
 """
@@ -35,6 +37,7 @@ __all__ = [
     "PHOTON_SCAN",
     "STAGE_COMMAND",
     "STAGE_STATE",
+    "STATE_PUBLISHER_QOS",
     "STATE_QOS",
     "TRACKER_ESTIMATE",
     "TUNER_PROGRESS",
@@ -56,6 +59,9 @@ LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+STATE_PUBLISHER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                                 reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
 EVENTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
