@@ -1,0 +1,98 @@
+"""The launch file without `launch`: the wheels have no launch/launch_ros, so this test
+executes tracker.launch.py against minimal stand-ins of the few launch APIs it uses and
+checks that it starts exactly the processes the `graph` command starts, with the same
+executables, arguments, params files (in load order) and niceness."""
+
+from __future__ import annotations
+
+import runpy
+import sys
+import types
+from pathlib import Path
+
+import pytest
+
+from dh_tracker_control import graph
+from dh_tracker_control.graph_description import LAYOUTS, params_files, processes
+
+LAUNCH_FILE = (Path(__file__).resolve().parents[2]
+               / "src/dh_tracker_control/launch/tracker.launch.py")
+
+
+class _Recorded:
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
+
+
+class _LaunchConfiguration:
+    def __init__(self, name):
+        self.name = name
+
+    def perform(self, context):
+        return context[self.name]
+
+
+@pytest.fixture
+def launch_stubs(monkeypatch):
+    """Stand-ins for launch, launch.actions, launch.substitutions and launch_ros.actions."""
+    modules = {
+        "launch": {"LaunchDescription": _Recorded},
+        "launch.actions": {"DeclareLaunchArgument": _Recorded, "OpaqueFunction": _Recorded},
+        "launch.substitutions": {"LaunchConfiguration": _LaunchConfiguration},
+        "launch_ros": {},
+        "launch_ros.actions": {"Node": _Recorded},
+    }
+    for name, attrs in modules.items():
+        module = types.ModuleType(name)
+        module.__dict__.update(attrs)
+        monkeypatch.setitem(sys.modules, name, module)
+
+
+def _launch(arguments: dict[str, str]) -> list[_Recorded]:
+    namespace = runpy.run_path(str(LAUNCH_FILE))
+    description = namespace["generate_launch_description"]()
+    actions = description.args[0]
+    declared = {a.args[0]: a.kwargs["default_value"] for a in actions
+                if a.args and isinstance(a.args[0], str)}
+    assert set(arguments) <= set(declared), f"undeclared launch arguments {arguments}"
+    context = {**declared, **arguments}
+    opaque = [a for a in actions if "function" in a.kwargs]
+    assert len(opaque) == 1
+    return opaque[0].kwargs["function"](context)
+
+
+def _as_command(node: _Recorded) -> list[str]:
+    """The command line launch_ros would build from a Node action."""
+    kw = node.kwargs
+    prefix = kw["prefix"].split() if kw["prefix"] else []
+    exe = [graph.executable_path(types.SimpleNamespace(package=kw["package"],
+                                                       executable=kw["executable"]))]
+    cmd = prefix + exe + list(kw["arguments"]) + ["--ros-args"]
+    if kw["name"]:
+        cmd += ["-r", f"__node:={kw['name']}"]
+    for f in kw["parameters"]:
+        cmd += ["--params-file", f]
+    return cmd
+
+
+@pytest.mark.parametrize("layout", sorted(LAYOUTS))
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_launch_file_starts_what_the_graph_command_starts(launch_stubs, layout, mode):
+    nodes = _launch({"layout": layout, "clock_mode": mode})
+    files = params_files(mode)
+    expected = [graph.process_command(p, files) for p in processes(layout)]
+    assert [_as_command(n) for n in nodes] == expected
+
+
+def test_launch_file_without_sim_hardware_and_with_a_params_file(launch_stubs, tmp_path):
+    extra = str(tmp_path / "tuned.yaml")
+    nodes = _launch({"use_sim_hardware": "false", "params_file": extra})
+    started = {n.kwargs["executable"] for n in nodes}
+    assert started == {"tracker", "supervisor"}
+    for n in nodes:
+        assert n.kwargs["parameters"] == params_files("lockstep") + [extra]
+
+
+def test_launch_file_rejects_an_unknown_layout(launch_stubs):
+    with pytest.raises(ValueError, match="layout = 'nope'"):
+        _launch({"layout": "nope"})
