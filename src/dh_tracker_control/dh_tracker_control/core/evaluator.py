@@ -62,6 +62,7 @@ from .metrics import EpisodeMetrics, MetricsAccumulator
 from .tracker import Estimate
 
 __all__ = [
+    "BACKENDS",
     "GEOMETRY_READINGS",
     "HAVE_NUMBA",
     "THETA_NAMES",
@@ -497,6 +498,7 @@ def evaluate_batch(
     stop_on_loss: bool = True,
     drop_lost: bool = True,
     backend: str = "auto",
+    threads: int | None = None,
 ) -> BatchEvaluation:
     """Run every parameter vector on every episode, all ``P * E`` closed loops at once.
 
@@ -514,8 +516,16 @@ def evaluate_batch(
         stop_on_loss: end once every row is lost (as ``run_episodes``).
         drop_lost: stop simulating rows once they are lost (their metrics are final then;
             the metrics are the same either way).
-        backend: Poisson sampler, ``"auto"``, ``"numpy"`` or ``"numba"``
-            (:func:`poisson_inverse_fast`; the same counts).
+        backend: ``"fused"``: every row's whole closed loop in one compiled numba kernel
+            (:mod:`~dh_tracker_control.core.kernels`, threaded over rows, each row stopped
+            at its loss); ``"numpy"`` / ``"numba"``: the vectorised numpy loop over scans
+            with the numpy or numba Poisson sampler (:func:`poisson_inverse_fast`);
+            ``"auto"``: ``"fused"`` when numba is installed, else ``"numpy"``. All give
+            the same metrics (the kernels module states the one, ~1e-16 per photon,
+            exception).
+        threads: numba threads of the fused kernel for this call, 1 to
+            ``NUMBA_NUM_THREADS`` (None: numba's current setting; a process pool runs
+            one per process). Ignored by the numpy loop.
 
     Returns:
         :class:`BatchEvaluation` with per-row metrics, row ``p * E + e``.
@@ -531,7 +541,10 @@ def evaluate_batch(
     if seeds.ndim != 1 or seeds.size == 0:
         raise ValueError(f"seeds has shape {seeds.shape}; expected (E,) with E >= 1")
     seeds = seeds.astype(np.uint64)
-    poisson_inverse_fast(np.zeros(1), np.full(1, 0.5), backend)   # checks the backend early
+    backend = _resolve_backend(backend)    # checks it early; "auto" -> fused or numpy
+    fused = backend == "fused"
+    if fused:
+        threads = _check_threads(threads)
     n_par, n_ep = theta.shape[0], seeds.size
     steps = n_scans(base)
     period = base.scan.period_s
@@ -558,6 +571,9 @@ def evaluate_batch(
         n_points=n_row)
     psf = base.psf
     lag_xy, lag_z = base.stage.lag_factors(period)
+    if fused:
+        return _evaluate_fused(theta, base, seeds, particle, live, tables, steps, lag_xy,
+                               lag_z, stop_on_loss, drop_lost, threads)
     index = np.arange(n_max, dtype=np.uint64)
     seed_col = seeds[:, None]
 
@@ -599,3 +615,71 @@ def evaluate_batch(
     metrics = acc.result(period, n_row, psf.background_counts)
     return BatchEvaluation(theta=theta, seeds=seeds, metrics=metrics, scans_run=scans_run,
                            scan_steps=scan_steps, photon_samples=photon_samples)
+
+
+BACKENDS: tuple[str, ...] = ("auto", "fused", "numpy", "numba")
+
+
+def _resolve_backend(backend: str) -> str:
+    """The backend evaluate_batch runs: checks the name, resolves ``"auto"``."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend = {backend!r} is invalid; expected one of {BACKENDS}")
+    if backend in ("fused", "numba") and not HAVE_NUMBA:
+        raise ValueError(f"backend = {backend!r} requested but numba is not installed")
+    if backend == "auto":
+        return "fused" if HAVE_NUMBA else "numpy"
+    return backend
+
+
+def _check_threads(threads: int | None) -> int | None:
+    if threads is None:
+        return None
+    from . import kernels
+    most = kernels.max_threads()
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) \
+            or not 1 <= threads <= most:
+        raise ValueError(f"threads = {threads!r} is invalid; expected an integer in "
+                         f"[1, {most}] (NUMBA_NUM_THREADS)")
+    return int(threads)
+
+
+def _evaluate_fused(theta: Array, base: EpisodeConfig, seeds: NDArray[np.uint64],
+                    particle: Array, rows: _LiveRows, tables: ScanTables, steps: int,
+                    lag_xy: float, lag_z: float, stop_on_loss: bool, drop_lost: bool,
+                    threads: int | None) -> BatchEvaluation:
+    """evaluate_batch's loop as one compiled kernel call (the numpy loop's accounting)."""
+    from . import kernels
+
+    psf = base.psf
+
+    def run(min_scans: int):
+        return kernels.run_rows(
+            seeds, particle, rows.episode, rows.n_points, rows.off_x, rows.off_y, rows.sign_x,
+            rows.sign_y, rows.table_index, tables.allowed_by_n, tables.theta_by_n, rows.peak,
+            rows.lobe_radius, rows.gains, lobe_sigma_nm=psf.lobe_sigma_nm,
+            rotation_rad_per_nm=psf.rotation_rad_per_nm,
+            background_counts=psf.background_counts, lag_xy=lag_xy, lag_z=lag_z,
+            travel_xy_nm=base.stage.travel_xy_nm, travel_z_nm=base.stage.travel_z_nm,
+            gamma_nm=base.gamma_nm, steps=steps, min_scans=min_scans, threads=threads)
+
+    if drop_lost:
+        # Each row stops at its loss; the numpy loop ends when the last row is lost.
+        tracked, alive, sums, scans = run(0)
+    elif not stop_on_loss:
+        tracked, alive, sums, scans = run(steps)
+    else:
+        # Lost rows kept until the last loss, as the numpy loop: find it, then rerun.
+        scans_run = int(run(0)[3].max())
+        tracked, alive, sums, scans = run(scans_run)
+    acc = MetricsAccumulator(tracked.size, base.gamma_nm)
+    # The accumulator's running sums, accumulated by the kernel in the same order.
+    acc.alive = alive
+    acc.tracked = tracked
+    acc._sum_xy = sums[:, 0].copy()
+    acc._sum_xyz = sums[:, 1].copy()
+    acc._sum_abs = sums[:, 2:5].copy()
+    acc._sum_counts = sums[:, 5].copy()
+    metrics = acc.result(base.scan.period_s, rows.n_points, psf.background_counts)
+    return BatchEvaluation(theta=theta, seeds=seeds, metrics=metrics,
+                           scans_run=int(scans.max()), scan_steps=int(scans.sum()),
+                           photon_samples=int(np.dot(scans, rows.n_points)))

@@ -1,0 +1,304 @@
+"""Fused compiled closed loop of the batch evaluator (numba): one kernel for every row.
+
+:func:`run_rows` runs each row (a parameter vector on an episode) through its whole closed
+loop in compiled code, with no Python per scan, and stops the row at its loss. Rows are
+independent, so they are spread over numba's threads (``prange``, dynamic chunks of
+:data:`CHUNK_ROWS` rows, so rows lost early do not leave a thread idle).
+
+One scan k of a row, operation for operation as the numpy path of
+:func:`~dh_tracker_control.core.evaluator.evaluate_batch` (and so as
+:func:`~dh_tracker_control.core.episode.run_episodes` and the node graph):
+
+1. rates I + N_B at the n scan points (:func:`~dh_tracker_sim.core.physics.dh_intensity`:
+   theta = -k_theta (z_p - z_s), lobes x_p +/- R (cos, sin) theta, two Gaussians);
+2. the photon uniforms of (seed, PHOTONS, k, i): SplitMix64 in uint64 arithmetic as
+   :func:`~dh_tracker_sim.core.rng.uniform` (the (seed, stream) prefix hoisted per row);
+3. counts by the inverse-CDF recursion of
+   :func:`~dh_tracker_control.core.evaluator.poisson_inverse_compact`, capped at
+   int(peak + 12 sqrt(peak) + 20) of the scan's largest rate (the node graph's cap: its
+   instrument draws one scan per call);
+4. e_x, e_y, total and the two peaks as
+   :func:`~dh_tracker_control.core.tracker.estimate` (theta_hat read from the same
+   precomputed per-n table as the numpy path), eq. (8) with the row's gains;
+5. the metric sums of :class:`~dh_tracker_control.core.metrics.MetricsAccumulator`
+   (first loss at |x_s - x_p| > gamma, then the row stops accumulating);
+6. the stage step of :func:`~dh_tracker_sim.core.physics.stage_step_nm` (clip to the
+   travel, then the first-order lag unless all three lags are 1).
+
+Exactness: every operation is the same IEEE operation in the same order as the numpy path
+(no fast-math, no contraction into FMAs; integer half sums are exact in any order). The
+one source of difference is the elementary functions: numba calls the C library's
+exp/sin/cos/hypot, numpy may use its own SIMD versions (on AVX-512 machines numpy's
+float64 exp differs from glibc's in the last bit for ~5 % of arguments; sin, cos and hypot
+agree). These functions only enter the rates, and a rate one ulp off changes a count only
+if the uniform falls within ~1e-16 of a CDF step: ~1e-16 per draw, so every count, every
+command, every stage position and therefore every metric is identical bit for bit except
+with probability ~1e-16 per photon sample (the tests compare bit for bit).
+
+numba is imported by this module; :mod:`~dh_tracker_control.core.evaluator` imports it
+only when the fused backend is asked for, so the core works without numba.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+from numba import prange
+
+__all__ = ["CHUNK_ROWS", "SUM_FIELDS", "max_threads", "run_rows"]
+
+#: Rows a thread takes at a time (dynamic scheduling).
+CHUNK_ROWS = 4
+#: Columns of the ``sums`` output, the running sums of the metrics accumulator.
+SUM_FIELDS = ("xy", "xyz", "abs_x", "abs_y", "abs_z", "counts")
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+_S30 = np.uint64(30)
+_S27 = np.uint64(27)
+_S31 = np.uint64(31)
+_S12 = np.uint64(12)
+_PHOTONS = np.uint64(3)     # rng.Stream.PHOTONS
+_TWO_TO_MINUS_52 = 2.0**-52
+
+
+@numba.njit(cache=True, inline="always")
+def _mix(x):
+    z = x + _GOLDEN
+    z = (z ^ (z >> _S30)) * _M1
+    z = (z ^ (z >> _S27)) * _M2
+    return z ^ (z >> _S31)
+
+
+@numba.njit(cache=True, nogil=True)
+def _run_row(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
+             table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation,
+             background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma, steps,
+             min_scans, tracked_out, alive_out, sums_out, scans_out, rate, counts):
+    e = row_episode[b]
+    n = n_row[b]
+    t = table_index[b]
+    g_peak = peak[b]
+    radius = lobe[b]
+    k1 = gains[b, 0]
+    k2 = gains[b, 1]
+    k3 = gains[b, 2]
+    neg_rot = -rotation
+    seed_prefix = _mix(_mix(np.uint64(seeds[e])) ^ _PHOTONS)
+    # The stage starts at the origin as particle[:, 0] * 0.0 (keeping the zero's sign).
+    sx = particle[e, 0, 0] * 0.0
+    sy = particle[e, 0, 1] * 0.0
+    sz = particle[e, 0, 2] * 0.0
+    alive = True
+    tracked = 0
+    sum_xy = 0.0
+    sum_xyz = 0.0
+    sum_ax = 0.0
+    sum_ay = 0.0
+    sum_az = 0.0
+    sum_counts = 0.0
+    scans = 0
+    for k in range(steps):
+        xpx = particle[e, k, 0]
+        xpy = particle[e, k, 1]
+        xpz = particle[e, k, 2]
+        # Rates (dh_intensity + background, masked_scan_rates' order of operations).
+        theta = neg_rot * (xpz - sz)
+        ldx = radius * np.cos(theta)
+        ldy = radius * np.sin(theta)
+        l0x = xpx + ldx
+        l0y = xpy + ldy
+        l1x = xpx - ldx
+        l1y = xpy - ldy
+        peak_rate = 0.0
+        for i in range(n):
+            px = sx + off_x[b, i]
+            py = sy + off_y[b, i]
+            dx = px - l0x
+            dy = py - l0y
+            d0 = dx * dx + dy * dy
+            dx = px - l1x
+            dy = py - l1y
+            d1 = dx * dx + dy * dy
+            r = g_peak * (np.exp((-d0) * inv_two_var) + np.exp((-d1) * inv_two_var)) \
+                + background
+            rate[i] = r
+            if r > peak_rate:
+                peak_rate = r
+        limit = int(peak_rate + 12.0 * np.sqrt(peak_rate) + 20.0)
+        # Counts (uniforms of (seed, PHOTONS, k, i), inverse CDF) and the half sums.
+        prefix = _mix(seed_prefix ^ np.uint64(k))
+        e_x = 0.0
+        e_y = 0.0
+        total = 0
+        first = 0
+        best = -1
+        for i in range(n):
+            h = _mix(prefix ^ np.uint64(i))
+            u = (np.float64(h >> _S12) + 0.5) * _TWO_TO_MINUS_52
+            lam = rate[i]
+            p = np.exp(-lam)
+            cdf = p
+            c = 0
+            while u > cdf and c < limit:
+                c += 1
+                p = p * (lam / c)
+                cdf = cdf + p
+            counts[i] = c
+            fc = np.float64(c)
+            e_x += sign_x[b, i] * fc
+            e_y += sign_y[b, i] * fc
+            total += c
+            if c > best:
+                best = c
+                first = i
+        # Second peak: the highest count at least the minimum separation from the first.
+        second = 0
+        best2 = counts[0] if allowed[t, first, 0] else -1
+        for j in range(1, n):
+            v = counts[j] if allowed[t, first, j] else -1
+            if v > best2:
+                best2 = v
+                second = j
+        theta_hat = theta_tab[t, first, second] if total > 0 else 0.0
+        # Eq. (8) from the scan centre, then the metrics of this scan.
+        cx = sx + k1 * e_x
+        cy = sy + k2 * e_y
+        cz = sz + k3 * theta_hat
+        ex = sx - xpx
+        ey = sy - xpy
+        ez = sz - xpz
+        xy = np.hypot(ex, ey)
+        xyz = np.sqrt(xy * xy + ez * ez)
+        scans = k + 1
+        if alive and not xyz <= gamma:
+            alive = False
+        if alive:
+            tracked += 1
+            sum_xy += xy
+            sum_xyz += xyz
+            sum_ax += abs(ex)
+            sum_ay += abs(ey)
+            sum_az += abs(ez)
+            sum_counts += np.float64(total)
+        elif scans >= min_scans:
+            break
+        # Stage: clip the command to the travel, then the lag (stage_step_nm).
+        tx = min(max(cx, -travel_xy), travel_xy)
+        ty = min(max(cy, -travel_xy), travel_xy)
+        tz = min(max(cz, -travel_z), travel_z)
+        if ideal:
+            sx = tx
+            sy = ty
+            sz = tz
+        else:
+            sx = sx + lag_xy * (tx - sx)
+            sy = sy + lag_xy * (ty - sy)
+            sz = sz + lag_z * (tz - sz)
+    tracked_out[b] = tracked
+    alive_out[b] = alive
+    sums_out[b, 0] = sum_xy
+    sums_out[b, 1] = sum_xyz
+    sums_out[b, 2] = sum_ax
+    sums_out[b, 3] = sum_ay
+    sums_out[b, 4] = sum_az
+    sums_out[b, 5] = sum_counts
+    scans_out[b] = scans
+
+
+@numba.njit(cache=True, parallel=True, nogil=True)
+def _run_rows(seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y, table_index,
+              allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation, background,
+              lag_xy, lag_z, ideal, travel_xy, travel_z, gamma, steps, min_scans,
+              tracked_out, alive_out, sums_out, scans_out):
+    n_rows = n_row.size
+    n_max = off_x.shape[1]
+    n_chunks = (n_rows + CHUNK_ROWS - 1) // CHUNK_ROWS
+    for chunk in prange(n_chunks):     # run with parallel chunk size 1: dynamic
+        rate = np.empty(n_max)
+        counts = np.empty(n_max, dtype=np.int64)
+        for b in range(chunk * CHUNK_ROWS, min(n_rows, (chunk + 1) * CHUNK_ROWS)):
+            _run_row(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x,
+                     sign_y, table_index, allowed, theta_tab, peak, lobe, gains,
+                     inv_two_var, rotation, background, lag_xy, lag_z, ideal, travel_xy,
+                     travel_z, gamma, steps, min_scans, tracked_out, alive_out, sums_out,
+                     scans_out, rate, counts)
+
+
+def max_threads() -> int:
+    """The most threads the kernel may use in this process (numba's NUMBA_NUM_THREADS)."""
+    return int(numba.config.NUMBA_NUM_THREADS)
+
+
+def run_rows(
+    seeds: np.ndarray, particle_nm: np.ndarray, row_episode: np.ndarray, n_row: np.ndarray,
+    off_x_nm: np.ndarray, off_y_nm: np.ndarray, sign_x: np.ndarray, sign_y: np.ndarray,
+    table_index: np.ndarray, allowed_by_n: np.ndarray, theta_by_n: np.ndarray,
+    peak_counts: np.ndarray, lobe_radius_nm: np.ndarray, gains: np.ndarray, *,
+    lobe_sigma_nm: float, rotation_rad_per_nm: float, background_counts: float,
+    lag_xy: float, lag_z: float, travel_xy_nm: float, travel_z_nm: float, gamma_nm: float,
+    steps: int, min_scans: int = 0, threads: int | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Run B rows' closed loops to their loss (or ``steps`` scans).
+
+    Args:
+        seeds: episode seeds, ``(E,)`` uint64.
+        particle_nm: trajectories, ``(E, >= steps, 3)``, nm.
+        row_episode: episode of each row, ``(B,)``.
+        n_row: scan points of each row, ``(B,)``.
+        off_x_nm, off_y_nm: r_scan cos(phi_i), r_scan sin(phi_i), ``(B, n_max)``, nm.
+        sign_x, sign_y: half-sum signs, ``(B, n_max)``.
+        table_index, allowed_by_n, theta_by_n: per-n peak tables
+            (:class:`~dh_tracker_control.core.evaluator.ScanTables`).
+        peak_counts, lobe_radius_nm: G and R per row, ``(B,)``.
+        gains: signed eq. (8) gains per row, ``(B, 3)``.
+        lobe_sigma_nm, rotation_rad_per_nm, background_counts: shared PSF values.
+        lag_xy, lag_z: per-step lag gains (1 = ideal).
+        travel_xy_nm, travel_z_nm: travel half-ranges, nm.
+        gamma_nm: loss threshold, nm.
+        steps: scans of the episode.
+        min_scans: keep simulating a lost row up to this many scans (metrics unaffected).
+        threads: numba threads for this call (None: numba's current setting).
+
+    Returns:
+        ``(tracked, alive, sums, scans)``: tracked scans ``(B,)`` int64, still tracked
+        ``(B,)`` bool, metric sums ``(B, 6)`` (columns :data:`SUM_FIELDS`), scans simulated
+        per row ``(B,)`` int64.
+    """
+    n_rows = int(n_row.size)
+    tracked = np.zeros(n_rows, dtype=np.int64)
+    alive = np.ones(n_rows, dtype=np.bool_)
+    sums = np.zeros((n_rows, len(SUM_FIELDS)))
+    scans = np.zeros(n_rows, dtype=np.int64)
+    # As masked_scan_rates forms it.
+    inv_two_var = float(1.0 / (2.0 * np.asarray(lobe_sigma_nm, dtype=float) ** 2))
+    ideal = lag_xy == 1.0 and lag_z == 1.0
+    args = (np.ascontiguousarray(seeds, dtype=np.uint64),
+            np.ascontiguousarray(particle_nm, dtype=np.float64),
+            np.ascontiguousarray(row_episode, dtype=np.int64),
+            np.ascontiguousarray(n_row, dtype=np.int64),
+            np.ascontiguousarray(off_x_nm, dtype=np.float64),
+            np.ascontiguousarray(off_y_nm, dtype=np.float64),
+            np.ascontiguousarray(sign_x, dtype=np.float64),
+            np.ascontiguousarray(sign_y, dtype=np.float64),
+            np.ascontiguousarray(table_index, dtype=np.int64),
+            np.ascontiguousarray(allowed_by_n, dtype=np.bool_),
+            np.ascontiguousarray(theta_by_n, dtype=np.float64),
+            np.ascontiguousarray(peak_counts, dtype=np.float64),
+            np.ascontiguousarray(lobe_radius_nm, dtype=np.float64),
+            np.ascontiguousarray(gains, dtype=np.float64),
+            inv_two_var, float(rotation_rad_per_nm), float(background_counts),
+            float(lag_xy), float(lag_z), bool(ideal), float(travel_xy_nm), float(travel_z_nm),
+            float(gamma_nm), int(steps), int(min_scans), tracked, alive, sums, scans)
+    # numba's thread count and chunk size are per calling thread: set, run, restore.
+    previous_threads = numba.get_num_threads()
+    previous_chunk = numba.set_parallel_chunksize(1)
+    try:
+        if threads is not None:
+            numba.set_num_threads(int(threads))
+        _run_rows(*args)
+    finally:
+        numba.set_num_threads(previous_threads)
+        numba.set_parallel_chunksize(previous_chunk)
+    return tracked, alive, sums, scans
