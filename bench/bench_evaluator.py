@@ -1,25 +1,33 @@
-"""Throughput of the batch evaluator (not a test; prints and writes numbers).
+"""Throughput of the batch evaluator's backends (not a test; prints and writes numbers).
 
     PYTHONPATH=src/dh_tracker_sim:src/dh_tracker_control python bench/bench_evaluator.py
 
-Measured side by side in one run, on two swarms of P parameter vectors x E episodes:
+Measured side by side in one run, on the same swarms of P parameter vectors x E episodes
+(D = 1 um^2/s by default):
 
 * ``random``: Theta uniform in the paper's bounds (an early PSO iteration: most rows are
   lost within tens of ms);
 * ``tracking``: the paper's optimum with G and n varied (a late iteration: most rows track
-  for the whole episode, the expensive case).
+  for the whole episode, the expensive case);
+* ``tracked_only``: the tracking swarm's rows that track the whole episode (no early exit
+  at all: the kernel's pure per-scan speed).
 
-For each: the evaluator (numpy sampler, and numba sampler when installed), the
-straightforward loop (``run_episodes`` called once per parameter row with the E seeds), and
-the metrics compared for identity. Then a microbenchmark of the per-sample arithmetic floor
-(two exponentials and one Poisson draw per scan point, plain numpy, on arrays of one
-evaluator scan's size and of 1e6) and an extrapolation to the paper's PSO (64 particles x
-150 iterations x 20 episodes x 9 s). Results go to bench/results/evaluator.json.
+For each swarm: (a) the straightforward baselines, ``run_episodes`` once per parameter
+row with the E seeds (``per_row_loop``) and the vectorised numpy batch loop
+(``evaluator_numpy``); (b) the numpy loop with the numba Poisson sampler
+(``evaluator_numba``); (c, d) the fused kernel with 1 and 2 threads (``fused_1t``,
+``fused_2t``); all checked to give identical metrics. (e) the arithmetic floor: a compiled
+loop doing exactly two exponentials and one inverse-CDF Poisson draw (with its
+exp(-lambda)) per point, single thread, over the rates the swarm's episodes meet (taken from
+recorded episodes of a subset of its rows) and the same number of samples.
 
-Throughput counts the useful work: photon samples = sum over simulated (row, scan) of the
-row's n, scan-steps = simulated (row, scan) pairs, both from the evaluator (the per-row
-loop keeps simulating lost rows until its whole batch is lost, so it does more work for the
-same metrics; it is timed on the same numerator).
+Throughput counts the useful work, the same numerator for every backend: photon samples =
+sum over simulated (row, scan) of the row's n, scan steps = simulated (row, scan) pairs,
+both as the evaluator's early exit counts them (the per-row loop keeps simulating lost rows
+until its whole batch is lost, so it does more work for the same metrics).
+
+Results go to bench/results/evaluator.json, with the load average (/proc/loadavg) before
+and after each measurement: the machine may be shared, compare only numbers of one run.
 """
 
 from __future__ import annotations
@@ -44,18 +52,17 @@ from dh_tracker_control.core import EpisodeConfig, run_episodes  # noqa: E402
 from dh_tracker_control.core.evaluator import (  # noqa: E402
     HAVE_NUMBA,
     evaluate_batch,
-    masked_scan_rates,
-    scan_tables,
     theta_to_config,
 )
 from dh_tracker_control.core.pso import PAPER_BOUNDS  # noqa: E402
 from dh_tracker_sim.core import MotionConfig  # noqa: E402
-from dh_tracker_sim.core.physics import poisson_inverse  # noqa: E402
+from dh_tracker_sim.core.instrument import expected_scan_counts  # noqa: E402
 
 PAPER_OPTIMUM = np.array([22.565, 1200.0, 15, 971.9, 62.19])
 
 
 def swarms(n_params: int, seed: int = 1) -> dict[str, np.ndarray]:
+    """The ``random`` and ``tracking`` swarms, ``(P, 5)`` each."""
     rng = np.random.default_rng(seed)
     low, high = np.array(PAPER_BOUNDS).T
     random = low + (high - low) * rng.random((n_params, 5))
@@ -66,16 +73,27 @@ def swarms(n_params: int, seed: int = 1) -> dict[str, np.ndarray]:
     return {"random": random, "tracking": tracking}
 
 
+def load() -> list[float]:
+    return [round(v, 2) for v in os.getloadavg()]
+
+
 def timed(fn, repeat: int = 1):
+    """Best wall time of ``repeat`` calls, the last result, and the load around them."""
+    before = load()
     best, out = np.inf, None
     for _ in range(repeat):
         start = time.perf_counter()
         out = fn()
         best = min(best, time.perf_counter() - start)
-    return best, out
+    return best, out, {"load_before": before, "load_after": load()}
 
 
-def identical(ev, refs) -> bool:
+def metrics_equal(a, b) -> bool:
+    return all(np.array_equal(getattr(a, f.name), getattr(b, f.name), equal_nan=True)
+               for f in dataclasses.fields(a))
+
+
+def loop_equal(ev, refs) -> bool:
     e = ev.n_episodes
     for p, ref in enumerate(refs):
         for f in dataclasses.fields(ref):
@@ -85,128 +103,154 @@ def identical(ev, refs) -> bool:
     return True
 
 
+# ------------------------------------------------------------------------------ floor
+_FLOOR = None
+
+
+def _floor_kernel():
+    """Two exps + one inverse-CDF Poisson draw per point, compiled, one thread."""
+    global _FLOOR
+    if _FLOOR is None:
+        import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def floor(arg0, arg1, lam, u, out):
+            acc = 0.0
+            for i in range(lam.size):
+                acc += np.exp(arg0[i]) + np.exp(arg1[i])
+                rate = lam[i]
+                limit = int(rate + 12.0 * np.sqrt(rate) + 20.0)
+                p = np.exp(-rate)
+                cdf = p
+                k = 0
+                while u[i] > cdf and k < limit:
+                    k += 1
+                    p = p * (rate / k)
+                    cdf = cdf + p
+                out[i] = k
+            return acc
+
+        _FLOOR = floor
+    return _FLOOR
+
+
+def episode_rates(theta: np.ndarray, base: EpisodeConfig, seeds: np.ndarray,
+                  rows: int = 8) -> np.ndarray:
+    """The rates I + N_B of every simulated scan point of ``rows`` spread parameter rows
+    (recorded episodes up to and including each loss)."""
+    out = []
+    for p in np.linspace(0, theta.shape[0] - 1, rows).round().astype(int):
+        config = theta_to_config(theta[p], base)
+        batch = run_episodes(config, seeds, record=True)
+        tr = batch.trace
+        for e in range(seeds.size):
+            k = min(int(batch.metrics.tracked_scans[e]) + 1, tr.stage_nm.shape[1])
+            out.append(expected_scan_counts(tr.stage_nm[e, :k], tr.particle_nm[e, :k],
+                                            config.psf, config.scan).reshape(-1))
+    return np.concatenate(out)
+
+
+def floor_bench(rates: np.ndarray, samples: int) -> dict:
+    rng = np.random.default_rng(0)
+    lam = rng.choice(rates, samples)
+    # Exponent arguments -d^2 / (2 sigma^2) of the two lobes; exp's cost does not depend
+    # on the value in this range.
+    arg0, arg1 = -rng.uniform(0.0, 20.0, (2, samples))
+    u = rng.random(samples)
+    out = np.empty(samples, dtype=np.int64)
+    kernel = _floor_kernel()
+    kernel(arg0[:10], arg1[:10], lam[:10], u[:10], out[:10])     # compile outside timing
+    wall, _, ld = timed(lambda: kernel(arg0, arg1, lam, u, out), repeat=3)
+    return {"samples": samples, "mean_rate": float(lam.mean()), "wall_s": wall,
+            "photon_samples_per_s": samples / wall, **ld}
+
+
+# ------------------------------------------------------------------------------ swarms
 def bench_swarm(name: str, theta: np.ndarray, base: EpisodeConfig, seeds: np.ndarray,
                 loop: bool) -> dict:
     out: dict = {"n_params": int(theta.shape[0]), "n_episodes": int(seeds.size),
                  "duration_s": base.duration_s}
-    backends = ["numpy"] + (["numba"] if HAVE_NUMBA else [])
+    runs = [("evaluator_numpy", "numpy", None)]
+    if HAVE_NUMBA:
+        runs += [("evaluator_numba", "numba", None), ("fused_1t", "fused", 1),
+                 ("fused_2t", "fused", min(2, _max_threads()))]
     evs = {}
-    for backend in backends:
-        wall, ev = timed(lambda b=backend: evaluate_batch(theta, base, seeds, backend=b))
-        evs[backend] = ev
-        out[f"evaluator_{backend}"] = {
-            "wall_s": wall,
-            "photon_samples_per_s": ev.photon_samples / wall,
-            "scan_steps_per_s": ev.scan_steps / wall,
-        }
-    ev = evs["numpy"]
-    out["photon_samples"] = ev.photon_samples
-    out["scan_steps"] = ev.scan_steps
-    out["scans_run"] = ev.scans_run
-    out["mean_tracking_time_s"] = float(ev.metrics.tracking_time_s.mean())
+    for key, backend, threads in runs:
+        repeat = 3 if backend == "fused" else 1
+        wall, ev, ld = timed(lambda b=backend, t=threads: evaluate_batch(
+            theta, base, seeds, backend=b, threads=t), repeat=repeat)
+        evs[key] = ev
+        out[key] = {"wall_s": wall, "photon_samples_per_s": ev.photon_samples / wall,
+                    "scan_steps_per_s": ev.scan_steps / wall, "threads": threads, **ld}
+    ev = evs["evaluator_numpy"]
+    out.update(photon_samples=ev.photon_samples, scan_steps=ev.scan_steps,
+               scans_run=ev.scans_run,
+               mean_tracking_time_s=float(ev.metrics.tracking_time_s.mean()))
     out["backends_identical"] = all(
-        np.array_equal(getattr(evs[b].metrics, f.name), getattr(ev.metrics, f.name),
-                       equal_nan=True)
-        for b in backends for f in dataclasses.fields(ev.metrics))
+        metrics_equal(e.metrics, ev.metrics) and e.photon_samples == ev.photon_samples
+        and e.scan_steps == ev.scan_steps for e in evs.values())
     if loop:
-        wall, refs = timed(lambda: [run_episodes(theta_to_config(row, base), seeds).metrics
-                                    for row in theta])
-        out["per_row_loop"] = {
-            "wall_s": wall,
-            "photon_samples_per_s": ev.photon_samples / wall,
-            "scan_steps_per_s": ev.scan_steps / wall,
-        }
-        out["loop_identical"] = identical(ev, refs)
-        for backend in backends:
-            out[f"speedup_{backend}_vs_loop"] = wall / out[f"evaluator_{backend}"]["wall_s"]
+        wall, refs, ld = timed(lambda: [run_episodes(theta_to_config(row, base), seeds).metrics
+                                        for row in theta])
+        out["per_row_loop"] = {"wall_s": wall,
+                               "photon_samples_per_s": ev.photon_samples / wall,
+                               "scan_steps_per_s": ev.scan_steps / wall, **ld}
+        out["loop_identical"] = loop_equal(ev, refs)
+    if HAVE_NUMBA:
+        rates = episode_rates(theta, base, seeds)
+        out["floor"] = floor_bench(rates, ev.photon_samples)
+    baselines = ["per_row_loop", "evaluator_numpy", "evaluator_numba"]
+    for key in [k for k, _, _ in runs if k.startswith("fused")]:
+        for ref in baselines:
+            if ref in out:
+                out[f"speedup_{key}_vs_{ref}"] = out[ref]["wall_s"] / out[key]["wall_s"]
+        if "floor" in out:
+            out[f"{key}_fraction_of_floor"] = (out[key]["photon_samples_per_s"]
+                                               / out["floor"]["photon_samples_per_s"])
+    _print_swarm(name, out, theta, seeds, base)
+    return out
+
+
+def _print_swarm(name: str, out: dict, theta, seeds, base) -> None:
     print(f"[{name}] P={theta.shape[0]} E={seeds.size} {base.duration_s} s: "
-          f"{ev.photon_samples:.3g} samples, {ev.scan_steps:.3g} row-scans, mean T "
+          f"{out['photon_samples']:.3g} samples, {out['scan_steps']:.3g} row-scans, mean T "
           f"{out['mean_tracking_time_s']:.3f} s")
-    for key in [k for k in out if k.startswith(("evaluator_", "per_row_loop"))]:
-        r = out[key]
-        print(f"   {key:18s} {r['wall_s']:7.2f} s  {r['photon_samples_per_s'] / 1e6:7.2f} "
-              f"Msamples/s  {r['scan_steps_per_s'] / 1e3:8.1f} k row-scans/s")
-    for key in [k for k in out if k.startswith("speedup")]:
-        print(f"   {key}: {out[key]:.1f}x")
-    if loop:
-        print(f"   identical to the loop: {out['loop_identical']}, backends identical: "
-              f"{out['backends_identical']}")
-    return out
+    for key in ("per_row_loop", "evaluator_numpy", "evaluator_numba", "fused_1t", "fused_2t",
+                "floor"):
+        if key in out:
+            r = out[key]
+            steps = (f"{r['scan_steps_per_s'] / 1e3:8.1f} k row-scans/s"
+                     if "scan_steps_per_s" in r else " " * 21)
+            print(f"   {key:16s} {r['wall_s']:7.3f} s  {r['photon_samples_per_s'] / 1e6:7.2f} "
+                  f"Msamples/s  {steps}  load {r['load_before'][0]:.2f}->"
+                  f"{r['load_after'][0]:.2f}")
+    for key in [k for k in out if k.startswith("speedup") or k.endswith("of_floor")]:
+        print(f"   {key}: {out[key]:.2f}")
+    print(f"   backends identical: {out['backends_identical']}"
+          + (f", identical to the loop: {out['loop_identical']}" if "loop_identical" in out
+             else ""))
 
 
-def floor_microbench(theta: np.ndarray, base: EpisodeConfig, sizes: list[int]) -> dict:
-    """Two exponentials and one Poisson draw per point, plain numpy, realistic rates."""
-    rng = np.random.default_rng(0)
-    results = {}
-    psf = base.psf
-    for size in sizes:
-        rows = max(1, size // int(theta[:, 2].mean()))
-        par = rng.integers(0, theta.shape[0], rows)
-        n = theta[par, 2].astype(int)
-        tables = scan_tables(n, np.pi / 4)
-        off_x = theta[par, 1][:, None] * np.cos(tables.angles_rad)
-        off_y = theta[par, 1][:, None] * np.sin(tables.angles_rad)
-        centre = rng.normal(0.0, 80.0, (rows, 3))
-        particle = rng.normal(0.0, 80.0, (rows, 3))
-        # Squared distances to the two lobes, as the evaluator forms them (for the exps).
-        rates = masked_scan_rates(centre, off_x, off_y, tables.mask, particle, theta[par, 0],
-                                  theta[par, 3], psf.lobe_sigma_nm, psf.rotation_rad_per_nm,
-                                  psf.background_counts)[tables.mask]
-        d2 = rng.uniform(0.0, 9.0, (2, rates.size))
-        u = rng.random(rates.size)
-        samples = rates.size
-
-        def floor(d2=d2, rates=rates):
-            g = np.exp(-d2[0]) + np.exp(-d2[1])
-            return g, rng.poisson(rates)
-
-        repeat = max(3, int(2e6 // samples))
-        wall_floor, _ = timed(floor, repeat=repeat)
-        wall_inv, _ = timed(lambda rates=rates, u=u: poisson_inverse(rates, u),
-                            repeat=max(3, repeat // 4))
-        results[str(samples)] = {
-            "samples": samples,
-            "mean_rate": float(rates.mean()),
-            "floor_2exp_poisson_samples_per_s": samples / wall_floor,
-            "core_poisson_inverse_samples_per_s": samples / wall_inv,
-        }
-        print(f"[floor] {samples:8d} samples (mean rate {rates.mean():.2f}): 2 exp + "
-              f"Generator.poisson {samples / wall_floor / 1e6:7.1f} Msamples/s; core "
-              f"poisson_inverse {samples / wall_inv / 1e6:6.1f} Msamples/s")
-    return results
+def tracked_only(theta: np.ndarray, base: EpisodeConfig, seeds: np.ndarray) -> np.ndarray:
+    """The rows of ``theta`` that track every episode of ``seeds`` to the end."""
+    ev = evaluate_batch(theta, base, seeds)
+    keep = ~ev.grid("lost").any(axis=1)
+    return theta[keep]
 
 
-def paper_scale(theta: np.ndarray, base: EpisodeConfig, duration_s: float) -> dict:
-    """Cost per scan at the paper's batch (64 x 20 rows, all tracking) -> PSO wall time."""
-    seeds = np.arange(20)
-    probe = dataclasses.replace(base, duration_s=duration_s)
-    out = {}
-    backends = ["numpy"] + (["numba"] if HAVE_NUMBA else [])
-    iterations, steps = 150, round(9.0 * base.scan.rate_hz)
-    for backend in backends:
-        wall, ev = timed(lambda b=backend: evaluate_batch(theta, probe, seeds, backend=b))
-        per_scan = wall / ev.scans_run
-        alive_fraction = ev.scan_steps / (ev.scans_run * theta.shape[0] * seeds.size)
-        total = per_scan * steps * iterations
-        out[backend] = {
-            "probe_scans": ev.scans_run, "probe_wall_s": wall, "wall_per_scan_s": per_scan,
-            "alive_fraction_in_probe": alive_fraction,
-            "photon_samples_per_s": ev.photon_samples / wall,
-            "pso_upper_bound_s": total, "pso_upper_bound_h": total / 3600.0,
-        }
-        print(f"[paper scale, {backend}] B=1280 rows: {per_scan * 1e3:.2f} ms per scan "
-              f"({ev.photon_samples / wall / 1e6:.1f} Msamples/s) -> 150 iterations x 18000 "
-              f"scans, every row tracking: {total / 3600:.1f} h (upper bound)")
-        # The refinement evaluates one Theta on the 20 episodes per call (B = 20 rows).
-        wall1, ev1 = timed(lambda b=backend: evaluate_batch(theta[:1], probe, seeds, backend=b))
-        per_fev = wall1 / ev1.scans_run * steps
-        out[backend].update({"refine_wall_per_scan_s": wall1 / ev1.scans_run,
-                             "refine_per_evaluation_s": per_fev,
-                             "refine_200_evaluations_s": 200 * per_fev})
-        print(f"[paper scale, {backend}] refinement, B=20 rows: "
-              f"{wall1 / ev1.scans_run * 1e3:.2f} ms per scan -> {per_fev:.1f} s per "
-              f"evaluation, {200 * per_fev / 60:.0f} min for 200 evaluations")
-    return out
+def compile_time() -> dict:
+    """First-call time of the fused kernel in this process (cache load or compile)."""
+    if not HAVE_NUMBA:
+        return {}
+    start = time.perf_counter()
+    evaluate_batch(PAPER_OPTIMUM, EpisodeConfig(duration_s=0.001), [0], backend="fused")
+    first = time.perf_counter() - start
+    start = time.perf_counter()
+    evaluate_batch(PAPER_OPTIMUM, EpisodeConfig(duration_s=0.001), [0], backend="numba")
+    numba_first = time.perf_counter() - start
+    print(f"first call: fused {first:.2f} s (compile, or load from numba's cache), numba "
+          f"sampler {numba_first:.2f} s")
+    return {"fused_first_call_s": first, "numba_sampler_first_call_s": numba_first}
 
 
 def main() -> None:
@@ -222,27 +266,29 @@ def main() -> None:
     base = EpisodeConfig(duration_s=args.duration_s,
                          motion=MotionConfig(diffusion_um2_per_s=args.diffusion))
     seeds = np.arange(args.episodes)
-    if HAVE_NUMBA:      # compile the sampler outside the timings
-        start = time.perf_counter()
-        evaluate_batch(PAPER_OPTIMUM, dataclasses.replace(base, duration_s=0.001), [0],
-                       backend="numba")
-        print(f"numba compile: {time.perf_counter() - start:.2f} s")
     results = {
         "machine": {"python": platform.python_version(), "numpy": np.__version__,
                     "numba": _numba_version(), "cpu": _cpu_name(),
-                    "cpus": os.cpu_count(), "load_average_start": os.getloadavg()},
-        "config": {"diffusion_um2_per_s": args.diffusion, "rate_hz": base.scan.rate_hz},
+                    "cpus": os.cpu_count(), "load_average_start": load()},
+        "config": {"diffusion_um2_per_s": args.diffusion, "rate_hz": base.scan.rate_hz,
+                   "n_params": args.params, "n_episodes": args.episodes,
+                   "duration_s": args.duration_s},
+        "first_call": compile_time(),
     }
     sw = swarms(args.params)
+    if HAVE_NUMBA:
+        sw["tracked_only"] = tracked_only(sw["tracking"], base, seeds)
     for name, theta in sw.items():
         results[name] = bench_swarm(name, theta, base, seeds, loop=not args.no_loop)
-    one_scan = args.params * args.episodes * int(sw["tracking"][:, 2].mean())
-    results["floor"] = floor_microbench(sw["tracking"], base, [one_scan, 1_000_000])
-    results["paper_scale"] = paper_scale(swarms(64)["tracking"], base, 0.05)
-    results["machine"]["load_average_end"] = os.getloadavg()
+    results["machine"]["load_average_end"] = load()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2) + "\n")
     print(f"wrote {args.out}")
+
+
+def _max_threads() -> int:
+    from dh_tracker_control.core.kernels import max_threads
+    return max_threads()
 
 
 def _numba_version() -> str | None:

@@ -48,7 +48,7 @@ from numba import prange
 __all__ = ["CHUNK_ROWS", "SUM_FIELDS", "max_threads", "run_rows"]
 
 #: Rows a thread takes at a time (dynamic scheduling).
-CHUNK_ROWS = 4
+CHUNK_ROWS = 1
 #: Columns of the ``sums`` output, the running sums of the metrics accumulator.
 SUM_FIELDS = ("xy", "xyz", "abs_x", "abs_y", "abs_z", "counts")
 
