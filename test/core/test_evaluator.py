@@ -28,6 +28,8 @@ from dh_tracker_sim.core.physics import (
 )
 
 BACKENDS = ["numpy"] + (["numba"] if HAVE_NUMBA else [])
+#: evaluate_batch backends: the numpy loop (two samplers) and the fused kernel.
+EVAL_BACKENDS = BACKENDS + (["fused"] if HAVE_NUMBA else [])
 
 # Several parameter sets with different n in one batch: the default (paper's optimum in
 # the swapped reading), a few that track for a while and some that lose quickly.
@@ -48,7 +50,7 @@ def _fields_equal(batch_metrics, reference, rows):
         np.testing.assert_array_equal(got, want, err_msg=f.name, strict=True)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", EVAL_BACKENDS)
 def test_rows_equal_run_episodes_bit_for_bit(backend):
     base = EpisodeConfig(duration_s=0.25, motion=MotionConfig(diffusion_um2_per_s=3.0))
     seeds = np.array([0, 7, 11])
@@ -62,7 +64,8 @@ def test_rows_equal_run_episodes_bit_for_bit(backend):
     assert (t == 0.25).any() and (t < 0.05).any()
 
 
-def test_single_row_and_literal_reading_equal_run_episodes():
+@pytest.mark.parametrize("backend", EVAL_BACKENDS)
+def test_single_row_and_literal_reading_equal_run_episodes(backend):
     base = EpisodeConfig(
         duration_s=0.2,
         psf=PsfConfig(rotation_rad_per_nm=0.002, background_counts=2.0),
@@ -72,18 +75,20 @@ def test_single_row_and_literal_reading_equal_run_episodes():
     seeds = [3, 5]
     for reading in ("swapped", "literal"):
         theta = np.array([40.0, 1000.0, 24, 900.0, 80.0])
-        ev = evaluate_batch(theta, base, seeds, geometry_reading=reading)
+        ev = evaluate_batch(theta, base, seeds, geometry_reading=reading, backend=backend)
         ref = run_episodes(theta_to_config(theta, base, reading), seeds).metrics
         _fields_equal(ev.metrics, ref, slice(None))
 
 
-def test_given_trajectories_and_keeping_lost_rows_give_the_same_metrics():
+@pytest.mark.parametrize("backend", EVAL_BACKENDS)
+def test_given_trajectories_and_keeping_lost_rows_give_the_same_metrics(backend):
     base = EpisodeConfig(duration_s=0.2, motion=MotionConfig(diffusion_um2_per_s=4.0))
     seeds = np.array([1, 2])
     traj = brownian_trajectory_nm(seeds, 400, 4.0, base.scan.period_s)
-    a = evaluate_batch(THETAS, base, seeds, traj)
-    b = evaluate_batch(THETAS, base, seeds, drop_lost=False)
-    c = evaluate_batch(THETAS, base, seeds, stop_on_loss=False, drop_lost=False)
+    a = evaluate_batch(THETAS, base, seeds, traj, backend=backend)
+    b = evaluate_batch(THETAS, base, seeds, drop_lost=False, backend=backend)
+    c = evaluate_batch(THETAS, base, seeds, stop_on_loss=False, drop_lost=False,
+                       backend=backend)
     for other in (b, c):
         _fields_equal(a.metrics, other.metrics, slice(None))
     assert a.scan_steps < b.scan_steps <= c.scan_steps
@@ -92,13 +97,15 @@ def test_given_trajectories_and_keeping_lost_rows_give_the_same_metrics():
         evaluate_batch(THETAS, base, seeds, traj[:, :10])
 
 
-def test_stops_early_when_every_row_is_lost():
+@pytest.mark.parametrize("backend", EVAL_BACKENDS)
+def test_stops_early_when_every_row_is_lost(backend):
     literal = EpisodeConfig(
         psf=PsfConfig(rotation_rad_per_nm=0.1),
         controller=ControllerConfig(z_error_sign=1, rotation_rad_per_nm=0.1),
         duration_s=2.0)
     theta = np.array([[22.565, 1200.0, 15, 971.9, 62.19]])
-    ev = evaluate_batch(theta, literal, np.arange(4), geometry_reading="literal")
+    ev = evaluate_batch(theta, literal, np.arange(4), geometry_reading="literal",
+                        backend=backend)
     assert ev.metrics.lost.all()
     # The loop ends at the scan where the last row is lost.
     assert ev.scans_run == ev.metrics.tracked_scans.max() + 1 < n_scans_of(literal)
