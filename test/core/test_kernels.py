@@ -11,14 +11,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-pytest.importorskip("numba")
+from dh_tracker_control.core import ControllerConfig, EpisodeConfig, run_episodes
+from dh_tracker_control.core import evaluator as evaluator_module
+from dh_tracker_control.core.evaluator import evaluate_batch, theta_to_config
+from dh_tracker_sim.core import MotionConfig, PsfConfig, StageConfig
+from dh_tracker_sim.core.physics import brownian_trajectory_nm
 
-from dh_tracker_control.core import ControllerConfig, EpisodeConfig, run_episodes  # noqa: E402
-from dh_tracker_control.core import evaluator as evaluator_module  # noqa: E402
-from dh_tracker_control.core import kernels  # noqa: E402
-from dh_tracker_control.core.evaluator import evaluate_batch, theta_to_config  # noqa: E402
-from dh_tracker_sim.core import MotionConfig, PsfConfig, StageConfig  # noqa: E402
-from dh_tracker_sim.core.physics import brownian_trajectory_nm  # noqa: E402
+pytest.importorskip("numba")
+from dh_tracker_control.core import kernels  # noqa: E402  (needs numba)
 
 # Mixed n (15..70), tracked and quickly lost rows.
 THETAS = np.array([
@@ -85,7 +85,7 @@ def test_fused_equals_numpy_loop_and_run_episodes(case):
 
 
 def test_cases_cover_losses_full_episodes_and_binding_clipping():
-    base, thetas, seeds, reading = CASES["mixed_swapped"]
+    base, thetas, seeds, _ = CASES["mixed_swapped"]
     t = evaluate_batch(thetas, base, seeds, backend="fused").metrics.tracking_time_s
     assert (t == base.duration_s).any() and (t < 0.05).any()
     base, thetas, seeds, _ = CASES["clipped"]
