@@ -18,7 +18,7 @@ from dh_tracker_sim.core import MotionConfig, PsfConfig, StageConfig
 from dh_tracker_sim.core.physics import brownian_trajectory_nm
 
 pytest.importorskip("numba")
-from dh_tracker_control.core import kernels  # noqa: E402  (needs numba)
+from dh_tracker_control.core import kernels  # needs numba
 
 # Mixed n (15..70), tracked and quickly lost rows.
 THETAS = np.array([
