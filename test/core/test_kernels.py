@@ -162,3 +162,25 @@ def test_auto_runs_the_fused_kernel_and_falls_back_without_numba(monkeypatch):
     for backend in ("fused", "numba"):
         with pytest.raises(ValueError, match=f"backend = '{backend}' requested but numba"):
             evaluate_batch(THETAS[:2], base, [0, 1], backend=backend)
+
+
+def _tracked_in_worker(args):
+    thetas, base, seeds = args
+    return evaluate_batch(thetas, base, seeds, backend="fused", threads=1).metrics
+
+
+def test_single_thread_runs_in_forked_workers_after_the_threaded_kernel():
+    # GNU OpenMP aborts a forked child that enters a parallel region after the parent
+    # used one; with threads=1 the serial kernel runs, so fork-based pools work.
+    import multiprocessing
+
+    base = EpisodeConfig(duration_s=0.1, motion=MotionConfig(2.0))
+    parent = evaluate_batch(THETAS, base, [0, 1], backend="fused",
+                            threads=min(2, kernels.max_threads()))
+    with multiprocessing.get_context("fork").Pool(2) as pool:
+        chunks = pool.map_async(_tracked_in_worker,
+                                [(THETAS[:3], base, [0, 1]), (THETAS[3:], base, [0, 1])])
+        parts = chunks.get(timeout=120)
+    for f in dataclasses.fields(parent.metrics):
+        joined = np.concatenate([getattr(m, f.name) for m in parts])
+        np.testing.assert_array_equal(joined, getattr(parent.metrics, f.name), strict=True)

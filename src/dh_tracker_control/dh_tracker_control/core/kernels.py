@@ -3,7 +3,9 @@
 :func:`run_rows` runs each row (a parameter vector on an episode) through its whole closed
 loop in compiled code, with no Python per scan, and stops the row at its loss. Rows are
 independent, so they are spread over numba's threads (``prange``, dynamic chunks of
-:data:`CHUNK_ROWS` rows, so rows lost early do not leave a thread idle).
+:data:`CHUNK_ROWS` rows, so rows lost early do not leave a thread idle); with one thread
+a serial twin runs in the calling thread, so a process pool of single-thread workers
+never starts numba's thread pool (OpenMP is not fork-safe).
 
 One scan k of a row, operation for operation as the numpy path of
 :func:`~dh_tracker_control.core.evaluator.evaluate_batch` (and so as
@@ -226,6 +228,22 @@ def _run_rows(seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
                      scans_out, rate, counts)
 
 
+@numba.njit(cache=True, nogil=True)
+def _run_rows_serial(seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
+                     table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation,
+                     background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma, steps,
+                     min_scans, tracked_out, alive_out, sums_out, scans_out):
+    """:func:`_run_rows` in the calling thread (no threading layer: fork-safe)."""
+    n_max = off_x.shape[1]
+    rate = np.empty(n_max)
+    counts = np.empty(n_max, dtype=np.int64)
+    for b in range(n_row.size):
+        _run_row(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
+                 table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation,
+                 background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma, steps,
+                 min_scans, tracked_out, alive_out, sums_out, scans_out, rate, counts)
+
+
 def max_threads() -> int:
     """The most threads the kernel may use in this process (numba's NUMBA_NUM_THREADS)."""
     return int(numba.config.NUMBA_NUM_THREADS)
@@ -259,7 +277,8 @@ def run_rows(
         gamma_nm: loss threshold, nm.
         steps: scans of the episode.
         min_scans: keep simulating a lost row up to this many scans (metrics unaffected).
-        threads: numba threads for this call (None: numba's current setting).
+        threads: numba threads for this call (None: numba's current setting); with one
+            thread the rows run in the calling thread without numba's threading layer.
 
     Returns:
         ``(tracked, alive, sums, scans)``: tracked scans ``(B,)`` int64, still tracked
@@ -291,6 +310,11 @@ def run_rows(
             inv_two_var, float(rotation_rad_per_nm), float(background_counts),
             float(lag_xy), float(lag_z), bool(ideal), float(travel_xy_nm), float(travel_z_nm),
             float(gamma_nm), int(steps), int(min_scans), tracked, alive, sums, scans)
+    if threads == 1 or (threads is None and numba.get_num_threads() == 1):
+        # One thread: the serial kernel, which never starts numba's thread pool (safe in
+        # forked worker processes).
+        _run_rows_serial(*args)
+        return tracked, alive, sums, scans
     # numba's thread count and chunk size are per calling thread: set, run, restore.
     previous_threads = numba.get_num_threads()
     previous_chunk = numba.set_parallel_chunksize(1)
