@@ -40,6 +40,16 @@ How one scan k runs for the live rows (the rows not yet lost):
    :class:`~dh_tracker_control.core.metrics.MetricsAccumulator`.
 4. Rows that became lost are dropped from the live set; the loop ends when none is live.
 
+That is the numpy loop (``backend="numpy"`` or ``"numba"``, the latter with the compiled
+Poisson sampler). ``backend="fused"`` (the default ``"auto"`` when numba is installed)
+runs the same steps for each row in one compiled kernel,
+:func:`~dh_tracker_control.core.kernels.run_rows`: every row's whole closed loop over its
+scans, stopped at its loss, rows spread over numba's threads (``threads=``), from the same
+precomputed tables (offsets, half-sum signs, peak tables) as the numpy loop. It gives the
+same metrics and the same work accounting (``scans_run``, ``scan_steps``,
+``photon_samples``); the kernels module states the one (~1e-16 per photon sample) way its
+C-library exp could differ.
+
 Each re-implemented piece is tested equal, bit for bit, to the core function it replaces.
 The only possible difference from ``run_episodes`` is the Poisson sampler's iteration cap
 (see :func:`poisson_inverse_compact`), reached with probability ~1e-16 per draw.
