@@ -26,8 +26,11 @@ sum over simulated (row, scan) of the row's n, scan steps = simulated (row, scan
 both as the evaluator's early exit counts them (the per-row loop keeps simulating lost rows
 until its whole batch is lost, so it does more work for the same metrics).
 
-Results go to bench/results/evaluator.json, with the load average (/proc/loadavg) before
-and after each measurement: the machine may be shared, compare only numbers of one run.
+The variants (a: numpy, b, c, d, e) are timed round-robin ``--rounds`` times and the best
+time of each is kept, so load from other processes hits them alike; the per-row loop runs
+once. Results go to bench/results/evaluator.json, with the range of the 1-minute load
+average (/proc/loadavg) around each variant's timings: the machine may be shared, compare
+only numbers of one run.
 """
 
 from __future__ import annotations
@@ -150,7 +153,8 @@ def episode_rates(theta: np.ndarray, base: EpisodeConfig, seeds: np.ndarray,
     return np.concatenate(out)
 
 
-def floor_bench(rates: np.ndarray, samples: int) -> dict:
+def floor_call(rates: np.ndarray, samples: int):
+    """A call of the floor kernel on ``samples`` rates drawn from ``rates``."""
     rng = np.random.default_rng(0)
     lam = rng.choice(rates, samples)
     # Exponent arguments -d^2 / (2 sigma^2) of the two lobes; exp's cost does not depend
@@ -160,32 +164,48 @@ def floor_bench(rates: np.ndarray, samples: int) -> dict:
     out = np.empty(samples, dtype=np.int64)
     kernel = _floor_kernel()
     kernel(arg0[:10], arg1[:10], lam[:10], u[:10], out[:10])     # compile outside timing
-    wall, _, ld = timed(lambda: kernel(arg0, arg1, lam, u, out), repeat=3)
-    return {"samples": samples, "mean_rate": float(lam.mean()), "wall_s": wall,
-            "photon_samples_per_s": samples / wall, **ld}
+
+    def call():
+        return kernel(arg0, arg1, lam, u, out)
+
+    call.mean_rate = float(lam.mean())
+    return call
 
 
 # ------------------------------------------------------------------------------ swarms
 def bench_swarm(name: str, theta: np.ndarray, base: EpisodeConfig, seeds: np.ndarray,
-                loop: bool) -> dict:
+                loop: bool, rounds: int) -> dict:
+    """Every variant timed ``rounds`` times, round-robin (best of the rounds, so load from
+    other processes hits all variants alike), the per-row loop once."""
     out: dict = {"n_params": int(theta.shape[0]), "n_episodes": int(seeds.size),
-                 "duration_s": base.duration_s}
-    runs = [("evaluator_numpy", "numpy", None)]
+                 "duration_s": base.duration_s, "rounds": rounds}
+    variants = {"evaluator_numpy": ("numpy", None)}
     if HAVE_NUMBA:
-        runs += [("evaluator_numba", "numba", None), ("fused_1t", "fused", 1),
-                 ("fused_2t", "fused", min(2, _max_threads()))]
-    evs = {}
-    for key, backend, threads in runs:
-        repeat = 3 if backend == "fused" else 1
-        wall, ev, ld = timed(lambda b=backend, t=threads: evaluate_batch(
-            theta, base, seeds, backend=b, threads=t), repeat=repeat)
-        evs[key] = ev
-        out[key] = {"wall_s": wall, "photon_samples_per_s": ev.photon_samples / wall,
-                    "scan_steps_per_s": ev.scan_steps / wall, "threads": threads, **ld}
+        variants.update(evaluator_numba=("numba", None), fused_1t=("fused", 1),
+                        fused_2t=("fused", min(2, _max_threads())))
+    calls = {key: (lambda b=b, t=t: evaluate_batch(theta, base, seeds, backend=b, threads=t))
+             for key, (b, t) in variants.items()}
+    evs = {key: fn() for key, fn in calls.items()}        # also compiles the floor below
     ev = evs["evaluator_numpy"]
+    if HAVE_NUMBA:
+        calls["floor"] = floor_call(episode_rates(theta, base, seeds), ev.photon_samples)
+    best = {key: np.inf for key in calls}
+    loads = {key: [] for key in calls}
+    for _ in range(rounds):
+        for key, fn in calls.items():
+            wall, _, ld = timed(fn)
+            best[key] = min(best[key], wall)
+            loads[key] += [ld["load_before"][0], ld["load_after"][0]]
+    for key, wall in best.items():
+        out[key] = {"wall_s": wall, "photon_samples_per_s": ev.photon_samples / wall,
+                    "load_1min_min_max": [min(loads[key]), max(loads[key])]}
+        if key in variants:
+            out[key].update(scan_steps_per_s=ev.scan_steps / wall, threads=variants[key][1])
     out.update(photon_samples=ev.photon_samples, scan_steps=ev.scan_steps,
                scans_run=ev.scans_run,
                mean_tracking_time_s=float(ev.metrics.tracking_time_s.mean()))
+    if "floor" in out:
+        out["floor"]["mean_rate"] = calls["floor"].mean_rate
     out["backends_identical"] = all(
         metrics_equal(e.metrics, ev.metrics) and e.photon_samples == ev.photon_samples
         and e.scan_steps == ev.scan_steps for e in evs.values())
@@ -194,13 +214,12 @@ def bench_swarm(name: str, theta: np.ndarray, base: EpisodeConfig, seeds: np.nda
                                         for row in theta])
         out["per_row_loop"] = {"wall_s": wall,
                                "photon_samples_per_s": ev.photon_samples / wall,
-                               "scan_steps_per_s": ev.scan_steps / wall, **ld}
+                               "scan_steps_per_s": ev.scan_steps / wall,
+                               "load_1min_min_max": [ld["load_before"][0],
+                                                     ld["load_after"][0]]}
         out["loop_identical"] = loop_equal(ev, refs)
-    if HAVE_NUMBA:
-        rates = episode_rates(theta, base, seeds)
-        out["floor"] = floor_bench(rates, ev.photon_samples)
     baselines = ["per_row_loop", "evaluator_numpy", "evaluator_numba"]
-    for key in [k for k, _, _ in runs if k.startswith("fused")]:
+    for key in [k for k in variants if k.startswith("fused")]:
         for ref in baselines:
             if ref in out:
                 out[f"speedup_{key}_vs_{ref}"] = out[ref]["wall_s"] / out[key]["wall_s"]
@@ -221,9 +240,9 @@ def _print_swarm(name: str, out: dict, theta, seeds, base) -> None:
             r = out[key]
             steps = (f"{r['scan_steps_per_s'] / 1e3:8.1f} k row-scans/s"
                      if "scan_steps_per_s" in r else " " * 21)
+            lo, hi = r["load_1min_min_max"]
             print(f"   {key:16s} {r['wall_s']:7.3f} s  {r['photon_samples_per_s'] / 1e6:7.2f} "
-                  f"Msamples/s  {steps}  load {r['load_before'][0]:.2f}->"
-                  f"{r['load_after'][0]:.2f}")
+                  f"Msamples/s  {steps}  load {lo:.2f}..{hi:.2f}")
     for key in [k for k in out if k.startswith("speedup") or k.endswith("of_floor")]:
         print(f"   {key}: {out[key]:.2f}")
     print(f"   backends identical: {out['backends_identical']}"
@@ -260,6 +279,7 @@ def main() -> None:
     parser.add_argument("--duration-s", type=float, default=0.5)
     parser.add_argument("--diffusion", type=float, default=1.0)
     parser.add_argument("--no-loop", action="store_true", help="skip the per-row loop")
+    parser.add_argument("--rounds", type=int, default=5, help="timing rounds per variant")
     parser.add_argument("--out", type=Path, default=ROOT / "bench/results/evaluator.json")
     args = parser.parse_args()
 
@@ -279,7 +299,8 @@ def main() -> None:
     if HAVE_NUMBA:
         sw["tracked_only"] = tracked_only(sw["tracking"], base, seeds)
     for name, theta in sw.items():
-        results[name] = bench_swarm(name, theta, base, seeds, loop=not args.no_loop)
+        results[name] = bench_swarm(name, theta, base, seeds, loop=not args.no_loop,
+                                    rounds=args.rounds)
     results["machine"]["load_average_end"] = load()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2) + "\n")
