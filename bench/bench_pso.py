@@ -18,8 +18,10 @@ vectors around the paper's optimum (3 % of the bound widths), nearly every row t
 is then bracketed: ``max_iter_full`` (150) times the measured mean iteration (a lower
 bound when only the first iterations ran) and times the converged swarm's cost.
 
-The results file (bench/results/pso.json) is rewritten after every iteration, so an
-interrupted run leaves the iterations so far.
+``--time-limit-s`` stops the PSO after the iteration that passes the limit (the
+extrapolation then adds the remaining iterations at the pace of the last ten). The results
+file (bench/results/pso.json) is rewritten after every iteration, so an interrupted run
+leaves the iterations so far.
 """
 
 from __future__ import annotations
@@ -62,6 +64,8 @@ def main() -> None:
     parser.add_argument("--max-iter", type=int, default=3, help="PSO iterations to run")
     parser.add_argument("--backend", default="auto")
     parser.add_argument("--threads", type=int, default=None, help="numba threads")
+    parser.add_argument("--time-limit-s", type=float, default=None,
+                        help="stop the PSO after the iteration that passes this wall time")
     parser.add_argument("--no-converged", action="store_true",
                         help="skip timing the converged swarm")
     parser.add_argument("--out", type=Path, default=ROOT / "bench/results/pso.json")
@@ -126,11 +130,13 @@ def main() -> None:
               f"best J {row['best_j']:.4f}, max |v| {row['max_velocity']:.2g}, "
               f"load {row['load'][0]:.2f}", flush=True)
         write()
+        return args.time_limit_s is not None and now - t_start > args.time_limit_s
 
     low = np.array([b[0] for b in cfg.bounds])
     high = np.array([b[1] for b in cfg.bounds])
     base_theta = np.clip(config_to_theta(base, cfg.geometry_reading), low, high)
-    start = time.perf_counter()
+    start = t_start = time.perf_counter()
+    last["t"] = start
     pso = minimize_pso(
         neg_j, cfg.bounds, integrality=cfg.integrality, swarm_size=cfg.swarm_size,
         max_iter=args.max_iter, rng=np.random.default_rng([cfg.pso_seed, 0]),
@@ -149,6 +155,11 @@ def main() -> None:
 
     full = cfg.max_iter
     extrapolation = {"iterations": full, "from_mean_iteration_s": mean_iter * full}
+    if len(its) < full and not pso.success:
+        # The measured iterations plus the rest at the pace of the last ten.
+        recent = float(np.mean([r["wall_s"] for r in its[-10:]]))
+        extrapolation["measured_plus_recent_pace_s"] = (
+            sum(r["wall_s"] for r in its) + recent * (full - len(its)))
     if not args.no_converged:
         rng = np.random.default_rng(0)
         theta = np.clip(PAPER_OPTIMUM + (high - low) * rng.normal(0.0, 0.03, (64, 5)),
@@ -172,7 +183,7 @@ def main() -> None:
               f"{ev.scan_steps / wall / 1e3:.0f} k row-scans/s")
     results["extrapolation_full_run_s"] = extrapolation
     results["machine"]["load_average_end"] = load()
-    print("full run (150 iterations): " + ", ".join(
+    print(f"full run ({full} iterations): " + ", ".join(
         f"{k} {v / 60:.1f} min" for k, v in extrapolation.items() if k != "iterations"))
     write()
     print(f"wrote {args.out}")
