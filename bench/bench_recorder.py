@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import subprocess
 import tempfile
 import threading
@@ -122,10 +123,12 @@ def run(mode: str, duration_s: float, tmp: Path, counter_on: bool) -> dict:
     rec_files = files + [str(ROOT / "config/recorder.yaml"), str(override)]
     procs["recorder"] = subprocess.Popen(node_command(RECORDER, rec_files), env=env,
                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    logs = {}
     for spec in GRAPH:
-        procs[spec.name] = subprocess.Popen(node_command(spec, files + [str(override)]),
-                                            env=env, stdout=subprocess.DEVNULL,
-                                            stderr=subprocess.DEVNULL)
+        logs[spec.name] = tmp / f"{mode}_{spec.name}.log"
+        with open(logs[spec.name], "w") as log:
+            procs[spec.name] = subprocess.Popen(node_command(spec, files + [str(override)]),
+                                                env=env, stdout=log, stderr=subprocess.STDOUT)
     samples: list[tuple[float, float]] = []
     pid = procs["recorder"].pid
     started = time.monotonic()
@@ -155,6 +158,11 @@ def run(mode: str, duration_s: float, tmp: Path, counter_on: bool) -> dict:
         events = [reader.decode(m) for m in reader.messages(["/episode/event"])]
         t0, t1 = reader.start_ns * 1e-9, reader.end_ns * 1e-9
     scans = sum(int(e.scans) for e in events if e.event == 1)
+    # In real time the instrument drops a backlog beyond max_catch_up_scans (and logs how
+    # many at the episode's end): those scans were never published, so they are not the
+    # recorder's loss.
+    dropped = sum(int(n) for n in re.findall(r"(\d+) dropped", logs["instrument"].read_text()))
+    published = scans - dropped
     window = [(t, c) for t, c in samples if t0 - 0.2 <= t <= t1 + 0.2]
     if len(window) >= 2:
         cpu_pct = 100 * (window[-1][1] - window[0][1]) / (window[-1][0] - window[0][0])
@@ -166,7 +174,7 @@ def run(mode: str, duration_s: float, tmp: Path, counter_on: bool) -> dict:
         if topic in ("/photon_scan", "/particle/ground_truth") or (
                 mode == "lockstep" and topic in ("/stage/command", "/tracker/estimate",
                                                  "/clock")):
-            expected = scans
+            expected = published
         seen = counter.counts.get(topic) if counter else None
         seen_unique = len(counter.stamps.get(topic, ())) if counter else None
         ref = expected if expected is not None else seen_unique
@@ -176,6 +184,7 @@ def run(mode: str, duration_s: float, tmp: Path, counter_on: bool) -> dict:
                        "loss_pct": None if not ref else 100.0 * lost / ref}
     duration = t1 - t0
     return {"mode": mode, "episode_duration_s": duration_s, "scans": scans,
+            "scans_dropped_by_instrument": dropped,
             "bag_duration_s": duration,
             "scan_rate_hz": scans / duration if duration > 0 else None,
             "messages_written": sum(topics.values()),
@@ -268,7 +277,10 @@ def main() -> None:
             print(f"{mode}: {r['scans']} scans in {r['bag_duration_s']:.2f} s "
                   f"({r['scan_rate_hz']:.0f} scans/s), {r['messages_written']} messages "
                   f"({r['message_rate_hz']:.0f}/s), recorder CPU "
-                  f"{r['recorder_cpu_pct_of_one_core']:.1f} % of one core")
+                  f"{r['recorder_cpu_pct_of_one_core']:.1f} % of one core"
+                  + (f"; the instrument dropped {r['scans_dropped_by_instrument']} scans it was "
+                     "late for (never published)" if r.get("scans_dropped_by_instrument")
+                     else ""))
             for topic, row in r["topics"].items():
                 loss = "" if row["loss_pct"] is None else f"{row['loss_pct']:.3f} %"
                 print(f"  {topic:<24} written {row['written']:>7} "
