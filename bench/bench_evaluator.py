@@ -40,16 +40,13 @@ import dataclasses
 import json
 import os
 import platform
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from benchlib import PAPER_OPTIMUM, ROOT, load, use_source_tree
 
-ROOT = Path(__file__).resolve().parents[1]
-for sub in ("src/dh_tracker_sim", "src/dh_tracker_control"):
-    if str(ROOT / sub) not in sys.path:
-        sys.path.insert(0, str(ROOT / sub))
+use_source_tree()
 
 from dh_tracker_control.core import EpisodeConfig, run_episodes  # noqa: E402
 from dh_tracker_control.core.evaluator import (  # noqa: E402
@@ -60,8 +57,6 @@ from dh_tracker_control.core.evaluator import (  # noqa: E402
 from dh_tracker_control.core.pso import PAPER_BOUNDS  # noqa: E402
 from dh_tracker_sim.core import MotionConfig  # noqa: E402
 from dh_tracker_sim.core.instrument import expected_scan_counts  # noqa: E402
-
-PAPER_OPTIMUM = np.array([22.565, 1200.0, 15, 971.9, 62.19])
 
 
 def swarms(n_params: int, seed: int = 1) -> dict[str, np.ndarray]:
@@ -74,10 +69,6 @@ def swarms(n_params: int, seed: int = 1) -> dict[str, np.ndarray]:
     tracking[:, 0] = np.linspace(15.0, 100.0, n_params)
     tracking[:, 2] = 15 + np.arange(n_params) % 50
     return {"random": random, "tracking": tracking}
-
-
-def load() -> list[float]:
-    return [round(v, 2) for v in os.getloadavg()]
 
 
 def timed(fn, repeat: int = 1):

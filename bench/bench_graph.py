@@ -37,20 +37,14 @@ from pathlib import Path
 
 import rclpy
 import yaml
+from benchlib import ROOT, cpu_seconds
 
-from dh_tracker_control.graph import process_command
+from dh_tracker_control.graph import process_command, stop_processes
 from dh_tracker_control.graph_description import LAYOUTS, processes
 from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult
 from dh_tracker_sim import topics
 
-ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_VARIANTS = "separate:events,separate:single,sim_hardware:events,single:events"
-
-
-def cpu_seconds(pid: int) -> float:
-    """utime + stime of a process (all its threads), s."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def loadavg() -> str:
@@ -86,10 +80,9 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
 
     def sample_cpu() -> dict[str, float]:
         for n, p in running.items():
-            try:
-                last_cpu[n] = cpu_seconds(p.pid)
-            except (FileNotFoundError, ProcessLookupError, IndexError):
-                pass                  # exited: keep its last reading
+            cpu = cpu_seconds(p.pid)
+            if cpu is not None:       # None: exited, keep its last reading
+                last_cpu[n] = cpu
         return dict(last_cpu)
 
     def on_event(msg: EpisodeEvent) -> None:
@@ -127,15 +120,7 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
         if "end" in marks and results:
             break
         executor_.spin_once(timeout_sec=0.05)
-    for p in running.values():
-        if p.poll() is None:
-            p.send_signal(2)
-    for p in running.values():
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
+    stop_processes(running.values(), timeout_s=10)
     for s in spies:
         s.wait(30)
     executor_.shutdown()

@@ -30,16 +30,13 @@ import argparse
 import json
 import os
 import platform
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from benchlib import PAPER_OPTIMUM, ROOT, load, use_source_tree
 
-ROOT = Path(__file__).resolve().parents[1]
-for sub in ("src/dh_tracker_sim", "src/dh_tracker_control"):
-    if str(ROOT / sub) not in sys.path:
-        sys.path.insert(0, str(ROOT / sub))
+use_source_tree()
 
 from dh_tracker_control.core import EpisodeConfig, n_scans  # noqa: E402
 from dh_tracker_control.core.evaluator import config_to_theta, evaluate_batch  # noqa: E402
@@ -50,12 +47,6 @@ from dh_tracker_control.core.pso import (  # noqa: E402
 )
 from dh_tracker_sim.core import MotionConfig  # noqa: E402
 from dh_tracker_sim.core.physics import brownian_trajectory_nm  # noqa: E402
-
-PAPER_OPTIMUM = np.array([22.565, 1200.0, 15, 971.9, 62.19])
-
-
-def load() -> list[float]:
-    return [round(v, 2) for v in os.getloadavg()]
 
 
 def main() -> None:

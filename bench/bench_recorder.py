@@ -38,25 +38,17 @@ from pathlib import Path
 
 import rclpy
 import yaml
+from benchlib import ROOT, cpu_seconds
 from rclpy.executors import SingleThreadedExecutor
 
 from dh_tracker_bag.core import BagReader
 from dh_tracker_bag.msg_types import message_class
 from dh_tracker_bag.ros_qos import recording_qos
-from dh_tracker_control.graph import node_command
+from dh_tracker_control.graph import node_command, stop_processes
 from dh_tracker_control.graph_description import GRAPH, RECORDER
 
-ROOT = Path(__file__).resolve().parents[1]
 SCAN_STAMPED = ("/photon_scan", "/particle/ground_truth", "/stage/command",
                 "/tracker/estimate")
-
-
-def cpu_seconds(pid: int) -> float | None:
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return None
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 class Counter:
@@ -141,14 +133,7 @@ def run(mode: str, duration_s: float, tmp: Path, counter_on: bool) -> dict:
     cpu = cpu_seconds(pid)
     if cpu is not None:
         samples.append((time.time(), cpu))
-    for p in procs.values():
-        if p.poll() is None:
-            p.send_signal(2)
-    for p in procs.values():
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
+    stop_processes(procs.values(), timeout_s=10)
     if counter is not None:
         counter.close()
 

@@ -19,6 +19,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,7 +36,7 @@ from .graph_description import (
 )
 from .report import format_summary
 
-__all__ = ["GraphProcess", "main", "node_command", "process_command"]
+__all__ = ["GraphProcess", "main", "node_command", "process_command", "stop_processes"]
 
 
 def executable_path(spec: NodeSpec | ProcessSpec) -> str:
@@ -90,16 +91,23 @@ class GraphProcess:
 
     def stop(self, timeout_s: float = 5.0) -> None:
         """SIGINT every running node, then SIGKILL what has not exited after ``timeout_s``."""
-        for p in self.procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + timeout_s
-        for p in self.procs.values():
-            try:
-                p.wait(max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        stop_processes(self.procs.values(), timeout_s)
+
+
+def stop_processes(procs: Iterable[subprocess.Popen], timeout_s: float = 5.0) -> None:
+    """SIGINT every process still running (nodes shut down cleanly on it), then SIGKILL
+    those that have not exited ``timeout_s`` later."""
+    procs = list(procs)
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + timeout_s
+    for p in procs:
+        try:
+            p.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
 
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:

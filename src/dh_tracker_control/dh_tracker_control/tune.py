@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from .core.pso import PAPER_BOUNDS
+
 __all__ = ["OPTIONS", "Option", "TuningJob", "main", "prepare", "tuned_parameters",
            "write_outputs"]
 
@@ -49,8 +51,6 @@ class Option:
     high: float | None = None
     choices: tuple[str, ...] = ()
 
-
-_PB = ((5.0, 100.0), (700.0, 1200.0), (15.0, 70.0), (700.0, 1200.0), (10.0, 220.0))
 
 #: Every setting, with its default (the paper's), unit and range.
 OPTIONS: tuple[Option, ...] = (
@@ -74,11 +74,11 @@ OPTIONS: tuple[Option, ...] = (
     # Algorithm 1 (TuneConfig)
     Option("alpha", 0.01, "weight of E[C_bar] in J, s per count", 0.0, 1e6),
     Option("lambda_std", 0.5, "weight of Std(T_track) in J", 0.0, 1e6),
-    Option("bounds_G", list(_PB[0]), "[low, high] of G, counts per scan point"),
-    Option("bounds_R_nm", list(_PB[1]), "[low, high] of R, nm"),
-    Option("bounds_n_points", list(_PB[2]), "[low, high] of n_CirclePts (integer)"),
-    Option("bounds_r_scan_nm", list(_PB[3]), "[low, high] of r_scan, nm"),
-    Option("bounds_k3_nm_per_rad", list(_PB[4]), "[low, high] of k_3, nm/rad"),
+    Option("bounds_G", list(PAPER_BOUNDS[0]), "[low, high] of G, counts per scan point"),
+    Option("bounds_R_nm", list(PAPER_BOUNDS[1]), "[low, high] of R, nm"),
+    Option("bounds_n_points", list(PAPER_BOUNDS[2]), "[low, high] of n_CirclePts (integer)"),
+    Option("bounds_r_scan_nm", list(PAPER_BOUNDS[3]), "[low, high] of r_scan, nm"),
+    Option("bounds_k3_nm_per_rad", list(PAPER_BOUNDS[4]), "[low, high] of k_3, nm/rad"),
     Option("geometry_reading", "swapped", "how Theta's R and r_scan map to the scan and lobe "
            "radii (docs/paper_study.md)", choices=("swapped", "literal")),
     Option("n_train_episodes", 20, "simulated training episodes |S_opt|", 2, 10**6),
