@@ -62,26 +62,27 @@ test: build
 
 # The graph in lockstep: a 10 s episode at D = 1 um^2/s, then its summary.
 run: build
-	. ./env.sh && install/dh_tracker_control/lib/dh_tracker_control/graph \
+	. ./env.sh && install/dh_tracker_bringup/lib/dh_tracker_bringup/graph \
 	  --clock-mode lockstep --duration-s 10 --diffusion-um2-per-s 1
 
 # One process, no ROS graph: the reference runner.
 run-reference: build
-	. ./env.sh && python -m dh_tracker_control.run_episode --duration-s 10
+	. ./env.sh && python -m dh_tracker_tuning.run_episode --duration-s 10
 
 # A small tuning end to end (~1-2 min on 2 cores): 6 recorded episodes of 1 s (bags) ->
 # tune (swarm 8, 5 iterations, 20 validation episodes of t_val = 1 s) -> the graph in
 # lockstep for 3 s with the tuned params file. Outputs in build/tune-demo/.
 TUNE_DEMO := build/tune-demo
-CONTROL_BIN := install/dh_tracker_control/lib/dh_tracker_control
+TUNING_BIN := install/dh_tracker_tuning/lib/dh_tracker_tuning
+BRINGUP_BIN := install/dh_tracker_bringup/lib/dh_tracker_bringup
 tune-demo: build
 	rm -rf $(TUNE_DEMO)
-	. ./env.sh && $(CONTROL_BIN)/episode_library --out $(TUNE_DEMO)/episodes --episodes 6 \
+	. ./env.sh && $(TUNING_BIN)/episode_library --out $(TUNE_DEMO)/episodes --episodes 6 \
 	  --duration-s 1 --diffusion-um2-per-s 1 --no-reference-run
-	. ./env.sh && $(CONTROL_BIN)/tune --episodes $(TUNE_DEMO)/episodes/d_1um2_per_s \
+	. ./env.sh && $(TUNING_BIN)/tune --episodes $(TUNE_DEMO)/episodes/d_1um2_per_s \
 	  --output-dir $(TUNE_DEMO)/tuning --swarm-size 8 --max-iter 5 --max-restarts 0 \
 	  --n-val-episodes 20 --t-val-s 1 --refine-maxfev 20
-	. ./env.sh && $(CONTROL_BIN)/graph --clock-mode lockstep --duration-s 3 \
+	. ./env.sh && $(BRINGUP_BIN)/graph --clock-mode lockstep --duration-s 3 \
 	  --params-file $(TUNE_DEMO)/tuning/tuned_params.yaml
 
 clean:

@@ -1,6 +1,6 @@
 """Throughput of the batch evaluator's backends (not a test; prints and writes numbers).
 
-    PYTHONPATH=src/dh_tracker_sim:src/dh_tracker_control python bench/bench_evaluator.py
+    python bench/bench_evaluator.py      (imports the cores from src/; no build needed)
 
 Measured side by side in one run, on the same swarms of P parameter vectors x E episodes
 (D = 1 um^2/s by default):
@@ -48,15 +48,15 @@ from benchlib import PAPER_OPTIMUM, ROOT, load, use_source_tree
 
 use_source_tree()
 
-from dh_tracker_control.core import EpisodeConfig, run_episodes  # noqa: E402
-from dh_tracker_control.core.evaluator import (  # noqa: E402
+from dh_tracker_sim.core import MotionConfig  # noqa: E402
+from dh_tracker_sim.core.instrument import expected_scan_counts  # noqa: E402
+from dh_tracker_tuning.core import EpisodeConfig, run_episodes  # noqa: E402
+from dh_tracker_tuning.core.algorithm1 import PAPER_BOUNDS  # noqa: E402
+from dh_tracker_tuning.core.evaluator import (  # noqa: E402
     HAVE_NUMBA,
     evaluate_batch,
     theta_to_config,
 )
-from dh_tracker_control.core.pso import PAPER_BOUNDS  # noqa: E402
-from dh_tracker_sim.core import MotionConfig  # noqa: E402
-from dh_tracker_sim.core.instrument import expected_scan_counts  # noqa: E402
 
 
 def swarms(n_params: int, seed: int = 1) -> dict[str, np.ndarray]:
@@ -299,7 +299,7 @@ def main() -> None:
 
 
 def _max_threads() -> int:
-    from dh_tracker_control.core.kernels import max_threads
+    from dh_tracker_tuning.core.kernels import max_threads
     return max_threads()
 
 

@@ -39,10 +39,10 @@ import rclpy
 import yaml
 from benchlib import ROOT, cpu_seconds
 
-from dh_tracker_control.graph import process_command, stop_processes
-from dh_tracker_control.graph_description import LAYOUTS, processes
+from dh_tracker_bringup.graph import process_command, stop_processes
+from dh_tracker_bringup.graph_description import LAYOUTS, processes
+from dh_tracker_common import topics
 from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult
-from dh_tracker_sim import topics
 
 DEFAULT_VARIANTS = "separate:events,separate:single,sim_hardware:events,single:events"
 

@@ -1,13 +1,12 @@
 """Wall time of the paper-scale PSO (not a test; prints and writes numbers).
 
-    PYTHONPATH=src/dh_tracker_sim:src/dh_tracker_control python bench/bench_pso.py \\
-        [--max-iter 3] [--diffusion 1.0] [--threads 2]
+    python bench/bench_pso.py [--max-iter 3] [--diffusion 1.0] [--threads 2]
 
-Runs the PSO stage of :func:`~dh_tracker_control.core.pso.tune` (Algorithm 1, step A) at
-the paper's scale with :class:`~dh_tracker_control.core.pso.TuneConfig`'s defaults: swarm
+Runs the PSO stage of :func:`~dh_tracker_tuning.core.algorithm1.tune` (Algorithm 1, step A) at
+the paper's scale with :class:`~dh_tracker_tuning.core.algorithm1.TuneConfig`'s defaults: swarm
 64, S_opt = 20 training episodes of 9 s at 2 kHz (18,000 scans, trajectories computed once
-as ``tune`` does), the objective -J on :func:`~dh_tracker_control.core.evaluator.
-evaluate_batch`, up to ``max_iter`` iterations of :func:`~dh_tracker_control.core.pso.
+as ``tune`` does), the objective -J on :func:`~dh_tracker_tuning.core.evaluator.
+evaluate_batch`, up to ``max_iter`` iterations of :func:`~dh_tracker_tuning.core.pso.
 minimize_pso` (which stops earlier when the velocities collapse).
 
 Per iteration it records the wall time, the photon samples and row-scans simulated and the
@@ -38,15 +37,12 @@ from benchlib import PAPER_OPTIMUM, ROOT, load, use_source_tree
 
 use_source_tree()
 
-from dh_tracker_control.core import EpisodeConfig, n_scans  # noqa: E402
-from dh_tracker_control.core.evaluator import config_to_theta, evaluate_batch  # noqa: E402
-from dh_tracker_control.core.pso import (  # noqa: E402
-    TuneConfig,
-    minimize_pso,
-    objective_j,
-)
 from dh_tracker_sim.core import MotionConfig  # noqa: E402
 from dh_tracker_sim.core.physics import brownian_trajectory_nm  # noqa: E402
+from dh_tracker_tuning.core import EpisodeConfig, n_scans  # noqa: E402
+from dh_tracker_tuning.core.algorithm1 import TuneConfig, objective_j  # noqa: E402
+from dh_tracker_tuning.core.evaluator import config_to_theta, evaluate_batch  # noqa: E402
+from dh_tracker_tuning.core.pso import minimize_pso  # noqa: E402
 
 
 def main() -> None:

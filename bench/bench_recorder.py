@@ -44,8 +44,8 @@ from rclpy.executors import SingleThreadedExecutor
 from dh_tracker_bag.core import BagReader
 from dh_tracker_bag.msg_types import message_class
 from dh_tracker_bag.ros_qos import recording_qos
-from dh_tracker_control.graph import node_command, stop_processes
-from dh_tracker_control.graph_description import GRAPH, RECORDER
+from dh_tracker_bringup.graph import node_command, stop_processes
+from dh_tracker_bringup.graph_description import GRAPH, RECORDER
 
 SCAN_STAMPED = ("/photon_scan", "/particle/ground_truth", "/stage/command",
                 "/tracker/estimate")
@@ -182,7 +182,7 @@ def run(mode: str, duration_s: float, tmp: Path, counter_on: bool) -> dict:
 def run_replay(duration_s: float, tmp: Path, depth: int | None = None) -> dict:
     """2 kHz on every loop topic: the player publishes a library episode bag (scan, truth,
     command, state, estimate at 2 kHz each) and the recorder records it."""
-    from dh_tracker_control.episode_bags import library_config, write_episode_bag
+    from dh_tracker_tuning.episode_bags import library_config, write_episode_bag
 
     domain = int(os.environ.get("DH_BENCH_DOMAIN", os.environ.get("ROS_DOMAIN_ID", "29")))
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")

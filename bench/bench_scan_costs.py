@@ -22,6 +22,9 @@ import rclpy
 from geometry_msgs.msg import Point, PointStamped
 from rclpy.serialization import deserialize_message, serialize_message
 
+from dh_tracker_common import topics
+from dh_tracker_common.conversions import nm_to_point, ns_to_stamp, point_to_nm
+from dh_tracker_common.params import make_executor
 from dh_tracker_control.core.tracker import (
     ControllerConfig,
     SingleScanEstimator,
@@ -29,12 +32,9 @@ from dh_tracker_control.core.tracker import (
     next_command_nm,
 )
 from dh_tracker_msgs.msg import PhotonScan
-from dh_tracker_sim import topics
-from dh_tracker_sim.conversions import nm_to_point, ns_to_stamp, point_to_nm
 from dh_tracker_sim.core.config import PsfConfig, ScanConfig
 from dh_tracker_sim.core.instrument import SingleScanMeasurer, measure_scan
 from dh_tracker_sim.core.physics import scan_angles_rad
-from dh_tracker_sim.ros_params import make_executor
 
 ROOT = Path(__file__).resolve().parents[1]
 

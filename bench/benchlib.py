@@ -18,7 +18,8 @@ PAPER_OPTIMUM = np.array([22.565, 1200.0, 15, 971.9, 62.19])
 
 def use_source_tree() -> None:
     """Import the pure-Python cores from src/ (no colcon build needed)."""
-    for sub in ("src/dh_tracker_sim", "src/dh_tracker_control"):
+    for sub in ("src/dh_tracker_common", "src/dh_tracker_sim", "src/dh_tracker_control",
+                "src/dh_tracker_bag", "src/dh_tracker_tuning"):
         if str(ROOT / sub) not in sys.path:
             sys.path.insert(0, str(ROOT / sub))
 

@@ -1,6 +1,6 @@
 # Parameters of the tuner node (PSO tuning, Algorithm 1). Every option of the `tune` command
 # is a parameter here, same name (tune --help lists them with units and ranges).
-#   install/dh_tracker_control/lib/dh_tracker_control/tuner --ros-args --params-file config/tuner.yaml
+#   install/dh_tracker_tuning/lib/dh_tracker_tuning/tuner --ros-args --params-file config/tuner.yaml
 tuner:
   ros__parameters:
     episodes: ["episodes/d_1um2_per_s"]   # bag dirs, dirs of bags or globs; [] = simulated

@@ -11,8 +11,7 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
-  <!-- ros_params helpers (Param table, run_node) -->
-  <exec_depend>dh_tracker_sim</exec_depend>
+  <exec_depend>dh_tracker_common</exec_depend>
   <!-- pip: rosbags, mcap (no rosdep keys on Jazzy) -->
   <exec_depend>python3-yaml</exec_depend>
 

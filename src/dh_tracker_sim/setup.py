@@ -1,6 +1,5 @@
 """ament_python package dh_tracker_sim."""
 
-
 from setuptools import find_packages, setup
 
 PACKAGE = "dh_tracker_sim"
@@ -17,12 +16,14 @@ setup(
     zip_safe=True,
     maintainer="dh-tracker developers",
     maintainer_email="dev@dh-tracker.invalid",
-    description="Simulated DH-PSF tracking instrument and stage (ROS 2 nodes, numpy core).",
+    description=("Simulated DH-PSF instrument, stage and episode supervisor (ROS 2 nodes, numpy "
+                 "core)."),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
             f"instrument = {PACKAGE}.instrument_node:main",
             f"stage = {PACKAGE}.stage_node:main",
+            f"supervisor = {PACKAGE}.supervisor_node:main",
         ],
     },
 )

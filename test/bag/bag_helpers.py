@@ -7,7 +7,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 BAG_BIN = ROOT / "install/dh_tracker_bag/lib/dh_tracker_bag"
-CONTROL_BIN = ROOT / "install/dh_tracker_control/lib/dh_tracker_control"
+TUNING_BIN = ROOT / "install/dh_tracker_tuning/lib/dh_tracker_tuning"
+BRINGUP_BIN = ROOT / "install/dh_tracker_bringup/lib/dh_tracker_bringup"
 
 
 def point_stamped(store, i: int, frame: str = "stage"):

@@ -20,7 +20,7 @@ def test_record_info_play_recover_commands(graph_harness, tmp_path):
     g = graph_harness
     from geometry_msgs.msg import PointStamped
 
-    from dh_tracker_sim import topics
+    from dh_tracker_common import topics
 
     pub = g.node.create_publisher(PointStamped, "/cli/points", topics.LOOP_QOS)
     bag = tmp_path / "cli_bag"
@@ -66,7 +66,7 @@ def test_player_start_paused_resume_clock_and_loop(graph_harness, tmp_path, stor
     from rosgraph_msgs.msg import Clock
     from std_srvs.srv import Trigger
 
-    from dh_tracker_sim import topics
+    from dh_tracker_common import topics
 
     bag = tmp_path / "short"
     with BagWriter(bag, typestore=store) as w:

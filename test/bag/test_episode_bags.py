@@ -7,16 +7,16 @@ import numpy as np
 import pytest
 
 from dh_tracker_bag.core import BagError, BagReader
-from dh_tracker_control.core import EpisodeConfig, run_episodes
-from dh_tracker_control.core.recorded import RecordedEpisodes
-from dh_tracker_control.episode_bags import (
+from dh_tracker_tuning.core import EpisodeConfig, run_episodes
+from dh_tracker_tuning.core.recorded import RecordedEpisodes
+from dh_tracker_tuning.episode_bags import (
     TOPICS,
     library_config,
     load_episodes,
     write_episode_bag,
     write_library,
 )
-from dh_tracker_control.episode_library import main as library_main
+from dh_tracker_tuning.episode_library import main as library_main
 
 DURATION_S = 0.2     # 400 scans
 

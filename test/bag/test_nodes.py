@@ -11,11 +11,11 @@ import time
 
 import numpy as np
 import pytest
-from bag_helpers import CONTROL_BIN
+from bag_helpers import BRINGUP_BIN
 
 from dh_tracker_bag.core import BagReader, recover
-from dh_tracker_control.core.recorded import RecordedEpisodes
-from dh_tracker_control.episode_bags import (
+from dh_tracker_tuning.core.recorded import RecordedEpisodes
+from dh_tracker_tuning.episode_bags import (
     TOPICS,
     library_config,
     load_episodes,
@@ -28,7 +28,7 @@ pytest.importorskip("rclpy", reason="node tests need rclpy (run via make test)")
 def test_graph_record_keeps_every_message_and_splits_episodes(graph_harness, tmp_path):
     g = graph_harness
     bag = tmp_path / "run"
-    out = subprocess.run([str(CONTROL_BIN / "graph"), "--clock-mode", "lockstep",
+    out = subprocess.run([str(BRINGUP_BIN / "graph"), "--clock-mode", "lockstep",
                           "--duration-s", "0.25", "--episodes", "2", "--seed", "40",
                           "--record", str(bag), "--timeout-s", "150"],
                          env=g.env, capture_output=True, text=True, timeout=200)
@@ -59,7 +59,7 @@ def test_sigkill_recorder_then_recover_reads_up_to_the_last_chunk(graph_harness,
     g = graph_harness
     from geometry_msgs.msg import PointStamped
 
-    from dh_tracker_sim import topics
+    from dh_tracker_common import topics
 
     pub = g.node.create_publisher(PointStamped, "/counter", topics.LOOP_QOS)
     bag = tmp_path / "killed"
@@ -94,7 +94,7 @@ def test_replayed_scans_reproduce_the_recorded_commands(graph_harness, tmp_path)
     g = graph_harness
     from geometry_msgs.msg import PointStamped
 
-    from dh_tracker_sim import topics
+    from dh_tracker_common import topics
 
     bag = tmp_path / "episode"
     write_episode_bag(bag, seed=5, config=library_config(1.0, 0.25))
@@ -119,7 +119,7 @@ def test_player_timing_rate_offset_and_remap(graph_harness, tmp_path, store):
     from geometry_msgs.msg import PointStamped
 
     from dh_tracker_bag.core import BagWriter
-    from dh_tracker_sim import topics
+    from dh_tracker_common import topics
 
     bag = tmp_path / "timed"
     period_ns = 10_000_000                            # 100 Hz for 2 s
@@ -152,10 +152,10 @@ def test_player_timing_rate_offset_and_remap(graph_harness, tmp_path, store):
 
 
 def test_episode_bag_topics_and_qos_are_the_graphs():
-    """episode_bags mirrors dh_tracker_sim.topics without importing rclpy: keep them equal."""
+    """episode_bags mirrors dh_tracker_common.topics without importing rclpy: keep them equal."""
     from dh_tracker_bag.ros_qos import to_bag_qos
-    from dh_tracker_control import episode_bags
-    from dh_tracker_sim import topics
+    from dh_tracker_common import topics
+    from dh_tracker_tuning import episode_bags
 
     names = {"photon_scan": topics.PHOTON_SCAN, "stage_command": topics.STAGE_COMMAND,
              "stage_state": topics.STAGE_STATE, "tracker_estimate": topics.TRACKER_ESTIMATE,

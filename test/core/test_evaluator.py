@@ -5,8 +5,17 @@ import dataclasses
 import numpy as np
 import pytest
 
-from dh_tracker_control.core import ControllerConfig, EpisodeConfig, estimate, run_episodes
-from dh_tracker_control.core.evaluator import (
+from dh_tracker_control.core import ControllerConfig, estimate
+from dh_tracker_sim.core import ConfigError, MotionConfig, PsfConfig, ScanConfig, StageConfig
+from dh_tracker_sim.core.instrument import expected_scan_counts
+from dh_tracker_sim.core.physics import (
+    brownian_trajectory_nm,
+    poisson_inverse,
+    scan_angles_rad,
+    scan_points_nm,
+)
+from dh_tracker_tuning.core import EpisodeConfig, run_episodes
+from dh_tracker_tuning.core.evaluator import (
     HAVE_NUMBA,
     THETA_NAMES,
     config_to_theta,
@@ -17,14 +26,6 @@ from dh_tracker_control.core.evaluator import (
     poisson_inverse_fast,
     scan_tables,
     theta_to_config,
-)
-from dh_tracker_sim.core import ConfigError, MotionConfig, PsfConfig, ScanConfig, StageConfig
-from dh_tracker_sim.core.instrument import expected_scan_counts
-from dh_tracker_sim.core.physics import (
-    brownian_trajectory_nm,
-    poisson_inverse,
-    scan_angles_rad,
-    scan_points_nm,
 )
 
 BACKENDS = ["numpy"] + (["numba"] if HAVE_NUMBA else [])

@@ -11,14 +11,15 @@ import dataclasses
 import numpy as np
 import pytest
 
-from dh_tracker_control.core import ControllerConfig, EpisodeConfig, run_episodes
-from dh_tracker_control.core import evaluator as evaluator_module
-from dh_tracker_control.core.evaluator import evaluate_batch, theta_to_config
+from dh_tracker_control.core import ControllerConfig
 from dh_tracker_sim.core import MotionConfig, PsfConfig, StageConfig
 from dh_tracker_sim.core.physics import brownian_trajectory_nm
+from dh_tracker_tuning.core import EpisodeConfig, run_episodes
+from dh_tracker_tuning.core import evaluator as evaluator_module
+from dh_tracker_tuning.core.evaluator import evaluate_batch, theta_to_config
 
 pytest.importorskip("numba")
-from dh_tracker_control.core import kernels  # needs numba
+from dh_tracker_tuning.core import kernels  # needs numba
 
 # Mixed n (15..70), tracked and quickly lost rows.
 THETAS = np.array([

@@ -6,17 +6,17 @@ import dataclasses
 import numpy as np
 import pytest
 
-from dh_tracker_control.core import EpisodeConfig
-from dh_tracker_control.core.evaluator import evaluate_batch
-from dh_tracker_control.core.parallel import (
+from dh_tracker_sim.core import MotionConfig
+from dh_tracker_tuning.core import EpisodeConfig
+from dh_tracker_tuning.core.algorithm1 import TuneConfig, tune
+from dh_tracker_tuning.core.evaluator import evaluate_batch
+from dh_tracker_tuning.core.parallel import (
     EpisodeSet,
     ParallelEvaluator,
     TuningInterruptedError,
     make_executor,
 )
-from dh_tracker_control.core.pso import TuneConfig, tune
-from dh_tracker_control.core.recorded import RecordedEpisodes
-from dh_tracker_sim.core import MotionConfig
+from dh_tracker_tuning.core.recorded import RecordedEpisodes
 
 BASE = EpisodeConfig(duration_s=0.15, motion=MotionConfig(diffusion_um2_per_s=2.0))
 # Rows with different n (padding), one that loses at once (G tiny), the default.

@@ -6,16 +6,11 @@ import json
 import numpy as np
 import pytest
 
-from dh_tracker_control.core import EpisodeConfig
-from dh_tracker_control.core.pso import (
-    PAPER_BOUNDS,
-    TuneConfig,
-    minimize_pso,
-    objective_j,
-    refine,
-    tune,
-)
 from dh_tracker_sim.core import ConfigError, MotionConfig
+from dh_tracker_tuning.core import EpisodeConfig
+from dh_tracker_tuning.core.algorithm1 import PAPER_BOUNDS, TuneConfig, objective_j, tune
+from dh_tracker_tuning.core.pso import minimize_pso
+from dh_tracker_tuning.core.refine import refine
 
 
 def sphere(x, centre=0.3):

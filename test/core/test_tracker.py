@@ -5,18 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from dh_tracker_control.core import (
-    ControllerConfig,
-    EpisodeConfig,
-    MetricsAccumulator,
-    estimate,
-    first_passage_time_s,
-    next_command_nm,
-    run_episodes,
-)
+from dh_tracker_control.core import ControllerConfig, estimate, next_command_nm
 from dh_tracker_sim.core import ConfigError, MotionConfig, PsfConfig, ScanConfig
 from dh_tracker_sim.core.instrument import expected_scan_counts, measure_scan
+from dh_tracker_sim.core.metrics import MetricsAccumulator, first_passage_time_s
 from dh_tracker_sim.core.physics import brownian_trajectory_nm, scan_angles_rad
+from dh_tracker_tuning.core import EpisodeConfig, run_episodes
 
 PSF, SCAN = PsfConfig(), ScanConfig()
 

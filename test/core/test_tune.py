@@ -6,16 +6,16 @@ import math
 import numpy as np
 import pytest
 
-from dh_tracker_control.core import EpisodeConfig
-from dh_tracker_control.core.evaluator import evaluate_batch
-from dh_tracker_control.core.pso import (
+from dh_tracker_sim.core import ConfigError, MotionConfig
+from dh_tracker_tuning.core import EpisodeConfig
+from dh_tracker_tuning.core.algorithm1 import (
     PHASES,
     TuneConfig,
     TuningInterruptedError,
     tune,
 )
-from dh_tracker_control.core.recorded import RecordedEpisodes
-from dh_tracker_sim.core import ConfigError, MotionConfig
+from dh_tracker_tuning.core.evaluator import evaluate_batch
+from dh_tracker_tuning.core.recorded import RecordedEpisodes
 
 D = 1.0
 BASE = EpisodeConfig(duration_s=0.1, motion=MotionConfig(diffusion_um2_per_s=D))

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import yaml
 
-from dh_tracker_control.episode_bags import load_episodes, write_library
-from dh_tracker_control.tune import main, prepare
+from dh_tracker_tuning.episode_bags import load_episodes, write_library
+from dh_tracker_tuning.tune import main, prepare
 
 SMALL = ["--n-val-episodes", "3", "--t-val-s", "0.05", "--swarm-size", "4", "--max-iter", "2",
          "--max-restarts", "0", "--refine-maxfev", "3", "--backend", "numpy",
@@ -46,7 +46,7 @@ def test_tuning_on_episode_bags_writes_params_and_report(bags, tmp_path, capsys)
     assert (out / "tuning_history.png").stat().st_size > 1000
     # Literal reading: swapped roles.
     job = prepare({"episodes": [str(bags)], "geometry_reading": "literal"})
-    from dh_tracker_control.tune import tuned_parameters
+    from dh_tracker_tuning.tune import tuned_parameters
     p = tuned_parameters(np.array(theta), job.base, "literal")["instrument"]
     assert p["lobe_radius_nm"] == theta[1] and p["scan_radius_nm"] == theta[3]
 

@@ -26,7 +26,7 @@ EXECUTABLES = {
     "instrument": INSTALL / "dh_tracker_sim/lib/dh_tracker_sim/instrument",
     "stage": INSTALL / "dh_tracker_sim/lib/dh_tracker_sim/stage",
     "tracker": INSTALL / "dh_tracker_control/lib/dh_tracker_control/tracker",
-    "supervisor": INSTALL / "dh_tracker_control/lib/dh_tracker_control/supervisor",
+    "supervisor": INSTALL / "dh_tracker_sim/lib/dh_tracker_sim/supervisor",
 }
 
 
@@ -108,6 +108,21 @@ class Graph:
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
         self._spin.join(2)
+
+
+def scan_msg(index, counts, centre_m=(0.0, 0.0, 0.0), radius_m=1.2e-6, angles=None):
+    """A PhotonScan of ``counts`` (SI units), stamped ``index`` s."""
+    import numpy as np
+    from geometry_msgs.msg import Point
+
+    from dh_tracker_msgs.msg import PhotonScan
+
+    n = len(counts)
+    angles = list(2 * np.pi * np.arange(n) / n) if angles is None else angles
+    msg = PhotonScan(scan_index=index, centre=Point(x=centre_m[0], y=centre_m[1], z=centre_m[2]),
+                     radius=radius_m, angles=angles, counts=counts, dwell_time=0.5e-3 / n)
+    msg.header.stamp.sec = index
+    return msg
 
 
 @pytest.fixture

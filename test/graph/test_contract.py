@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import Point, PointStamped
 
+from dh_tracker_common import topics
+from dh_tracker_common.conversions import point_to_nm, stamp_to_ns
 from dh_tracker_msgs.msg import PhotonScan
-from dh_tracker_sim import topics
-from dh_tracker_sim.conversions import point_to_nm, stamp_to_ns
 
 INSTRUMENTS = {"sim-lockstep": ("instrument", {"clock_mode": "lockstep", "min_scan_subscribers": 1,
                                                "episode_duration_s": 0.2})}

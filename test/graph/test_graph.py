@@ -8,15 +8,16 @@ import subprocess
 import numpy as np
 import pytest
 import yaml
-from conftest import GRAPH_YAML, INSTALL
-from geometry_msgs.msg import Point, PointStamped
+from conftest import GRAPH_YAML, INSTALL, scan_msg
+from geometry_msgs.msg import PointStamped
 
-from dh_tracker_control.core import EpisodeConfig, estimate, next_command_nm, run_episodes
+from dh_tracker_bringup.graph_description import LAYOUTS
+from dh_tracker_common import topics
+from dh_tracker_common.conversions import point_to_nm
+from dh_tracker_control.core import estimate, next_command_nm
 from dh_tracker_control.core.tracker import ControllerConfig
-from dh_tracker_control.graph_description import LAYOUTS
 from dh_tracker_msgs.msg import EpisodeResult, PhotonScan
-from dh_tracker_sim import topics
-from dh_tracker_sim.conversions import point_to_nm
+from dh_tracker_tuning.core import EpisodeConfig, run_episodes
 
 DURATION_S = 1.0
 
@@ -26,7 +27,7 @@ def start_container(graph, nodes, **params_by_node):
     overrides = graph.tmp / f"{name}_{len(graph.procs)}.yaml"
     overrides.write_text(yaml.safe_dump({node: {"ros__parameters": params}
                                          for node, params in params_by_node.items()}))
-    cmd = [str(INSTALL / "dh_tracker_control/lib/dh_tracker_control/container"), *nodes,
+    cmd = [str(INSTALL / "dh_tracker_bringup/lib/dh_tracker_bringup/container"), *nodes,
            "--ros-args", "--params-file", str(GRAPH_YAML), "--params-file", str(overrides)]
     log = open(graph.tmp / f"{name}.log", "a")
     graph.procs[name] = subprocess.Popen(cmd, env=graph.env, stdout=log,
@@ -102,14 +103,6 @@ def test_same_seed_same_episode_in_two_graph_runs(graph, tmp_path):
     assert common.size >= 900
     np.testing.assert_array_equal(counts_a[ia], counts_b[ib])
     np.testing.assert_array_equal(centres_a[ia], centres_b[ib])
-
-def scan_msg(index, counts, centre_m=(0.0, 0.0, 0.0), radius_m=1.2e-6, angles=None):
-    n = len(counts)
-    angles = list(2 * np.pi * np.arange(n) / n) if angles is None else angles
-    msg = PhotonScan(scan_index=index, centre=Point(x=centre_m[0], y=centre_m[1], z=centre_m[2]),
-                     radius=radius_m, angles=angles, counts=counts, dwell_time=0.5e-3 / n)
-    msg.header.stamp.sec = index
-    return msg
 
 def test_tracker_answers_scripted_scans_and_drops_malformed_ones(graph):
     graph.listen(PointStamped, topics.STAGE_COMMAND, topics.LOOP_QOS)
@@ -196,8 +189,8 @@ def test_restarted_tracker_reacquires_and_episode_is_unchanged(graph):
 
 
 def test_layouts_place_every_node_once_and_leave_out_hardware_on_request():
-    from dh_tracker_control.graph import process_command
-    from dh_tracker_control.graph_description import GRAPH, processes
+    from dh_tracker_bringup.graph import process_command
+    from dh_tracker_bringup.graph_description import GRAPH, processes
 
     names = sorted(spec.name for spec in GRAPH)
     for layout in LAYOUTS:

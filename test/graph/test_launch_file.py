@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
-from dh_tracker_control import graph
-from dh_tracker_control.graph_description import LAYOUTS, params_files, processes
+from dh_tracker_bringup import graph
+from dh_tracker_bringup.graph_description import LAYOUTS, params_files, processes
 
 LAUNCH_FILE = (Path(__file__).resolve().parents[2]
-               / "src/dh_tracker_control/launch/tracker.launch.py")
+               / "src/dh_tracker_bringup/launch/tracker.launch.py")
 
 
 class _Recorded:

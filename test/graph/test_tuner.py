@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 import yaml
 
-from dh_tracker_control.core import EpisodeConfig, run_episodes
-from dh_tracker_control.core.evaluator import theta_to_config
+from dh_tracker_common import topics
 from dh_tracker_control.tracker_node import TRACKER_PARAMS
 from dh_tracker_msgs.msg import EpisodeResult, PhotonScan, TuningProgress
-from dh_tracker_sim import topics
 from dh_tracker_sim.instrument_node import INSTRUMENT_PARAMS
+from dh_tracker_tuning.core import EpisodeConfig, run_episodes
+from dh_tracker_tuning.core.evaluator import theta_to_config
 
-BIN = Path(__file__).resolve().parents[2] / "install/dh_tracker_control/lib/dh_tracker_control"
+BIN = Path(__file__).resolve().parents[2] / "install/dh_tracker_tuning/lib/dh_tracker_tuning"
 SMALL = {"duration_s": 0.1, "n_train_episodes": 3, "n_val_episodes": 3, "t_val_s": 0.05,
          "swarm_size": 4, "max_iter": 3, "max_restarts": 0, "refine_maxfev": 4,
          "backend": "numpy", "alpha": 0.001}

@@ -24,8 +24,8 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
-from dh_tracker_sim.core.validation import ConfigError
-from dh_tracker_sim.ros_params import Param, declare, run_node
+from dh_tracker_common.core.validation import ConfigError
+from dh_tracker_common.params import Param, declare, run_node
 
 from .core import BagError, BagReader
 from .msg_types import message_class

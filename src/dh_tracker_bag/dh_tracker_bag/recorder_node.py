@@ -20,8 +20,8 @@ from typing import Any
 
 from rclpy.node import Node
 
-from dh_tracker_sim.core.validation import ConfigError
-from dh_tracker_sim.ros_params import Param, declare
+from dh_tracker_common.core.validation import ConfigError
+from dh_tracker_common.params import Param, declare
 
 from .core import BagError, BagWriter, make_typestore
 from .msg_types import message_class
@@ -200,7 +200,7 @@ class Recorder(Node):
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run dh_tracker_bag recorder``.
 
-    Unlike :func:`~dh_tracker_sim.ros_params.run_node`, SIGINT/SIGTERM do not shut rclpy
+    Unlike :func:`~dh_tracker_common.params.run_node`, SIGINT/SIGTERM do not shut rclpy
     down at once: the recorder first drains what the DDS readers still hold (until no
     message arrives for ``DRAIN_QUIET_S``, at most ``DRAIN_MAX_S``), then closes the bag.
     """
@@ -211,7 +211,7 @@ def main(args: list[str] | None = None) -> None:
     from rclpy.exceptions import InvalidParameterValueException, ParameterException
     from rclpy.signals import SignalHandlerOptions
 
-    from dh_tracker_sim.ros_params import make_executor
+    from dh_tracker_common.params import make_executor
 
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = {"signal": 0}

@@ -1,1 +1,1 @@
-"""dh_tracker_control: DH-PSF estimator-controller, evaluation and tuning (core + ROS 2 nodes)."""
+"""dh_tracker_control: the DH-PSF estimator-controller (numpy core) and the tracker node."""

@@ -22,9 +22,8 @@ from typing import Any
 from geometry_msgs.msg import PointStamped
 from rclpy.node import Node
 
-from dh_tracker_msgs.msg import PhotonScan, TrackerEstimate
-from dh_tracker_sim import topics
-from dh_tracker_sim.ros_params import (
+from dh_tracker_common import topics
+from dh_tracker_common.params import (
     CallbackTiming,
     Param,
     declare,
@@ -32,6 +31,7 @@ from dh_tracker_sim.ros_params import (
     run_node,
     validate_changes,
 )
+from dh_tracker_msgs.msg import PhotonScan, TrackerEstimate
 
 from .core.tracker import ControllerConfig, SingleScanEstimator
 

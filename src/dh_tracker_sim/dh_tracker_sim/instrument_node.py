@@ -29,15 +29,10 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_srvs.srv import Trigger
 
-from dh_tracker_msgs.msg import EpisodeEvent, PhotonScan
-
-from . import topics
-from .conversions import ns_to_stamp
-from .core.config import MotionConfig, PsfConfig, ScanConfig
-from .core.instrument import SingleScanMeasurer
-from .core.physics import brownian_trajectory_nm, scan_angles_rad
-from .core.validation import check_range
-from .ros_params import (
+from dh_tracker_common import topics
+from dh_tracker_common.conversions import ns_to_stamp
+from dh_tracker_common.core.validation import check_range
+from dh_tracker_common.params import (
     M_PER_NM,
     CallbackTiming,
     Param,
@@ -45,6 +40,11 @@ from .ros_params import (
     run_node,
     validate_changes,
 )
+from dh_tracker_msgs.msg import EpisodeEvent, PhotonScan
+
+from .core.config import MotionConfig, PsfConfig, ScanConfig
+from .core.instrument import SingleScanMeasurer
+from .core.physics import brownian_trajectory_nm, scan_angles_rad
 
 __all__ = ["INSTRUMENT_PARAMS", "Instrument", "finished", "main"]
 

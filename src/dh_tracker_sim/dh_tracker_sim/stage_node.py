@@ -25,10 +25,18 @@ from geometry_msgs.msg import PointStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from . import topics
+from dh_tracker_common import topics
+from dh_tracker_common.params import (
+    CallbackTiming,
+    Param,
+    declare,
+    queue_qos,
+    run_node,
+    validate_changes,
+)
+
 from .core.config import StageConfig
 from .core.physics import stage_step_nm
-from .ros_params import CallbackTiming, Param, declare, queue_qos, run_node, validate_changes
 
 __all__ = ["STAGE_PARAMS", "Stage", "main"]
 

@@ -26,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from dh_tracker_sim.core.validation import ConfigError, check_range
+from dh_tracker_common.core.validation import ConfigError, check_range
 
 __all__ = ["ControllerConfig", "Estimate", "SingleScanEstimator", "estimate", "next_command_nm"]
 

@@ -1,5 +1,7 @@
 """Pure-numpy core of the simulated instrument (no ROS imports)."""
 
+from dh_tracker_common.core.validation import ConfigError
+
 from .config import (
     DEFAULT_ROTATION_RAD_PER_NM,
     PAPER_ROTATION_RAD_PER_NM,
@@ -8,7 +10,6 @@ from .config import (
     ScanConfig,
     StageConfig,
 )
-from .validation import ConfigError
 
 __all__ = [
     "DEFAULT_ROTATION_RAD_PER_NM",

@@ -2,7 +2,7 @@
 
 Lengths are in nanometres, times in seconds, diffusion coefficients in um^2/s, as their
 names say. Every value is checked once, here; an out-of-range value raises
-:class:`~dh_tracker_sim.core.validation.ConfigError` naming the parameter.
+:class:`~dh_tracker_common.core.validation.ConfigError` naming the parameter.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .validation import check_int_range, check_range
+from dh_tracker_common.core.validation import check_int_range, check_range
 
 __all__ = [
     "DEFAULT_ROTATION_RAD_PER_NM",

@@ -1,8 +1,8 @@
 """Episodes as rosbag2 MCAP bags: write a simulated episode the way the lockstep graph
 would have recorded it, and load recorded episodes (library bags or live graph runs) as
-:class:`~dh_tracker_control.core.recorded.RecordedEpisodes` for the tuner.
+:class:`~dh_tracker_tuning.core.recorded.RecordedEpisodes` for the tuner.
 
-An episode bag holds the graph's topics (names as in ``dh_tracker_sim.topics``, absolute):
+An episode bag holds the graph's topics (names as in ``dh_tracker_common.topics``, absolute):
 
 * ``/episode/event`` (dh_tracker_msgs/EpisodeEvent): START before scan 0 and END after the
   last scan, with the seed, D (m^2/s) and the planned duration (s);
@@ -35,18 +35,18 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from dh_tracker_bag.core import BagError, BagReader, BagWriter, make_qos, make_typestore
+from dh_tracker_common.core.validation import ConfigError
+from dh_tracker_control.core.tracker import estimate, next_command_nm
 from dh_tracker_sim.core.config import MotionConfig
 from dh_tracker_sim.core.physics import brownian_trajectory_nm, scan_angles_rad, stage_step_nm
-from dh_tracker_sim.core.validation import ConfigError
 
 from .core.episode import EpisodeBatch, EpisodeConfig, n_scans, run_episodes
 from .core.recorded import RecordedEpisodes
-from .core.tracker import estimate, next_command_nm
 
 __all__ = ["TOPICS", "EpisodeBagSummary", "episode_bag_paths", "library_config",
            "load_episodes", "write_episode_bag", "write_library"]
 
-#: the graph's topic names (dh_tracker_sim.topics, which imports rclpy), absolute
+#: the graph's topic names (dh_tracker_common.topics, which imports rclpy), absolute
 TOPICS = {
     "photon_scan": "/photon_scan",
     "stage_command": "/stage/command",
@@ -65,7 +65,7 @@ _TYPES = {
     "episode_event": "dh_tracker_msgs/msg/EpisodeEvent",
     "episode_result": "dh_tracker_msgs/msg/EpisodeResult",
 }
-# The QoS the graph's publishers offer (dh_tracker_sim.topics LOOP / STATE / EVENTS).
+# The QoS the graph's publishers offer (dh_tracker_common.topics LOOP / STATE / EVENTS).
 _LOOP = make_qos(depth=1000)
 _QOS = {
     "photon_scan": _LOOP, "stage_command": _LOOP, "tracker_estimate": _LOOP,
@@ -98,7 +98,7 @@ def _stamp(store: Any, ns: int) -> Any:
 
 
 def _point(store: Any, xyz_nm: ArrayLike) -> Any:
-    # As dh_tracker_sim.conversions.nm_to_point: the same floats as the nodes send.
+    # As dh_tracker_common.conversions.nm_to_point: the same floats as the nodes send.
     x, y, z = (float(v) / 1e9 for v in np.asarray(xyz_nm, dtype=float))
     return store.types["geometry_msgs/msg/Point"](x=x, y=y, z=z)
 

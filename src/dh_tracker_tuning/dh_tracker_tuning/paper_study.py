@@ -23,7 +23,7 @@ It computes, with the public core API only:
 
 Usage::
 
-    python -m dh_tracker_control.paper_study --out docs/paper_study_results.json [--quick]
+    python -m dh_tracker_tuning.paper_study --out docs/paper_study_results.json [--quick]
 
 ``--quick`` uses fewer seeds, shorter episodes and a coarser orientation grid (< 1 min).
 """
@@ -39,15 +39,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dh_tracker_control.core import (
-    ControllerConfig,
-    EpisodeConfig,
-    estimate,
-    run_episodes,
-)
+from dh_tracker_control.core import ControllerConfig, estimate
 from dh_tracker_sim.core import MotionConfig, PsfConfig, ScanConfig
 from dh_tracker_sim.core.instrument import expected_scan_counts
 from dh_tracker_sim.core.physics import scan_angles_rad
+
+from .core.episode import EpisodeConfig, run_episodes
 
 __all__ = [
     "GEOMETRIES",
@@ -384,7 +381,7 @@ def run_study(quick: bool = False, log=print) -> dict:
         fine_seeds, fine_dur = range(200, 208), 10.0
     t0 = time.perf_counter()
     out: dict = {"paper": PAPER, "quick": quick,
-                 "command": "python -m dh_tracker_control.paper_study"
+                 "command": "python -m dh_tracker_tuning.paper_study"
                             + (" --quick" if quick else "")}
 
     sens = [xy_sensitivity(g, n_theta) for g in GEOMETRIES]

@@ -3,7 +3,7 @@
 A closed-loop episode cannot be replayed from recorded counts (the counts depend on where the
 tracker put the scan), so an episode is its seed (the photon stream) plus the particle's
 trajectory. :class:`RecordedEpisodes` holds a set of them, all of one D and one scan rate;
-bags (``dh_tracker_control.episode_bags``) are one source, the seeds' own Brownian motion
+bags (``dh_tracker_tuning.episode_bags``) are one source, the seeds' own Brownian motion
 (:meth:`RecordedEpisodes.simulate`) another.
 """
 
@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from dh_tracker_common.core.validation import ConfigError, check_range
 from dh_tracker_sim.core.physics import brownian_trajectory_nm
-from dh_tracker_sim.core.validation import ConfigError, check_range
 
 __all__ = ["RecordedEpisodes"]
 

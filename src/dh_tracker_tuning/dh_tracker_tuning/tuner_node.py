@@ -1,6 +1,6 @@
 """tuner: PSO tuning of the tracker (Algorithm 1) as a ROS 2 node.
 
-Its parameters are the options of the ``tune`` command (:data:`~dh_tracker_control.tune.
+Its parameters are the options of the ``tune`` command (:data:`~dh_tracker_tuning.tune.
 OPTIONS`): episode bags, output_dir, D, Algorithm 1's settings, executor. It checks them
 and reads the episodes at start-up (bad values end the process with exit code 2 and a
 message naming them), runs the tuning in a worker thread so the node stays responsive,
@@ -10,7 +10,7 @@ PSO iteration, refinement evaluation and validation, writes the outputs
 failed). Ctrl-C stops it after the current evaluation; the checkpoints in
 ``output_dir/checkpoints`` are kept and a restart with the same parameters resumes.
 
-    ros2 run dh_tracker_control tuner --ros-args --params-file config/tuner.yaml
+    ros2 run dh_tracker_tuning tuner --ros-args --params-file config/tuner.yaml
 """
 
 from __future__ import annotations
@@ -26,9 +26,9 @@ from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from dh_tracker_common import topics
+from dh_tracker_common.params import Param, declare, run_node
 from dh_tracker_msgs.msg import TuningProgress
-from dh_tracker_sim import topics
-from dh_tracker_sim.ros_params import Param, declare, run_node
 
 from .tune import OPTIONS, OptionError, prepare, run, write_outputs
 
@@ -66,7 +66,7 @@ class Tuner(Node):
         try:
             self._job = prepare(values)
         except OptionError as error:
-            from dh_tracker_sim.core.validation import ConfigError
+            from dh_tracker_common.core.validation import ConfigError
             raise ConfigError(str(error)) from None
         self._pub = self.create_publisher(TuningProgress, topics.TUNER_PROGRESS,
                                           topics.EVENTS_QOS)
@@ -102,7 +102,7 @@ class Tuner(Node):
                                    f"{p.best_j:.4f} s, rho {rho}, {p.evaluations} evaluations")
 
     def _work(self) -> None:
-        from .core.pso import TuningInterruptedError
+        from .core.parallel import TuningInterruptedError
 
         try:
             result, wall = run(self._job, callback=self._on_progress, stop=self._stop.is_set)
@@ -138,7 +138,7 @@ class Tuner(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    """Entry point of ``ros2 run dh_tracker_control tuner``."""
+    """Entry point of ``ros2 run dh_tracker_tuning tuner``."""
     made: list[Tuner] = []
 
     def factory() -> Tuner:

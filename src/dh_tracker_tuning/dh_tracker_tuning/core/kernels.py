@@ -8,21 +8,21 @@ a serial twin runs in the calling thread, so a process pool of single-thread wor
 never starts numba's thread pool (OpenMP is not fork-safe).
 
 One scan k of a row, operation for operation as the numpy path of
-:func:`~dh_tracker_control.core.evaluator.evaluate_batch` (and so as
-:func:`~dh_tracker_control.core.episode.run_episodes` and the node graph):
+:func:`~dh_tracker_tuning.core.evaluator.evaluate_batch` (and so as
+:func:`~dh_tracker_tuning.core.episode.run_episodes` and the node graph):
 
 1. rates I + N_B at the n scan points (:func:`~dh_tracker_sim.core.physics.dh_intensity`:
    theta = -k_theta (z_p - z_s), lobes x_p +/- R (cos, sin) theta, two Gaussians);
 2. the photon uniforms of (seed, PHOTONS, k, i): SplitMix64 in uint64 arithmetic as
    :func:`~dh_tracker_sim.core.rng.uniform` (the (seed, stream) prefix hoisted per row);
 3. counts by the inverse-CDF recursion of
-   :func:`~dh_tracker_control.core.evaluator.poisson_inverse_compact`, capped at
+   :func:`~dh_tracker_tuning.core.evaluator.poisson_inverse_compact`, capped at
    int(peak + 12 sqrt(peak) + 20) of the scan's largest rate (the node graph's cap: its
    instrument draws one scan per call);
 4. e_x, e_y, total and the two peaks as
    :func:`~dh_tracker_control.core.tracker.estimate` (theta_hat read from the same
    precomputed per-n table as the numpy path), eq. (8) with the row's gains;
-5. the metric sums of :class:`~dh_tracker_control.core.metrics.MetricsAccumulator`
+5. the metric sums of :class:`~dh_tracker_sim.core.metrics.MetricsAccumulator`
    (first loss at |x_s - x_p| > gamma, then the row stops accumulating);
 6. the stage step of :func:`~dh_tracker_sim.core.physics.stage_step_nm` (clip to the
    travel, then the first-order lag unless all three lags are 1).
@@ -37,7 +37,7 @@ if the uniform falls within ~1e-16 of a CDF step: ~1e-16 per draw, so every coun
 command, every stage position and therefore every metric is identical bit for bit except
 with probability ~1e-16 per photon sample (the tests compare bit for bit).
 
-numba is imported by this module; :mod:`~dh_tracker_control.core.evaluator` imports it
+numba is imported by this module; :mod:`~dh_tracker_tuning.core.evaluator` imports it
 only when the fused backend is asked for, so the core works without numba.
 """
 
@@ -268,7 +268,7 @@ def run_rows(
         off_x_nm, off_y_nm: r_scan cos(phi_i), r_scan sin(phi_i), ``(B, n_max)``, nm.
         sign_x, sign_y: half-sum signs, ``(B, n_max)``.
         table_index, allowed_by_n, theta_by_n: per-n peak tables
-            (:class:`~dh_tracker_control.core.evaluator.ScanTables`).
+            (:class:`~dh_tracker_tuning.core.evaluator.ScanTables`).
         peak_counts, lobe_radius_nm: G and R per row, ``(B,)``.
         gains: signed eq. (8) gains per row, ``(B, 3)``.
         lobe_sigma_nm, rotation_rad_per_nm, background_counts: shared PSF values.

@@ -2,7 +2,7 @@
 
 One bag per (D, seed) at ``OUT/d_<D>um2_per_s/seed_<seed>``: ground truth, episode events
 and the closed-loop reference run at the default parameters (see
-:mod:`dh_tracker_control.episode_bags`). ``load_episodes(OUT/d_1um2_per_s)`` reads one D's set.
+:mod:`dh_tracker_tuning.episode_bags`). ``load_episodes(OUT/d_1um2_per_s)`` reads one D's set.
 
     episode_library --out episodes --episodes 20 --seed-start 0 \\
         --diffusion-um2-per-s 1 --duration-s 9
@@ -40,8 +40,8 @@ def main(argv: list[str] | None = None) -> int:
     from dataclasses import replace
 
     from dh_tracker_bag.core import BagError
+    from dh_tracker_common.core.validation import ConfigError
     from dh_tracker_sim.core.config import ScanConfig
-    from dh_tracker_sim.core.validation import ConfigError
 
     from .core.episode import EpisodeConfig
     from .episode_bags import write_library

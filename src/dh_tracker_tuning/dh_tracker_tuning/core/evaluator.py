@@ -6,7 +6,7 @@ The tuner (Sec. III, Algorithm 1) scores a whole swarm of parameter vectors
 
 on the same training episodes. :func:`evaluate_batch` runs all ``P * E`` closed loops at
 once, each row with its own parameters, and gives for every row exactly the metrics that
-:func:`~dh_tracker_control.core.episode.run_episodes` gives for that row's configuration and
+:func:`~dh_tracker_tuning.core.episode.run_episodes` gives for that row's configuration and
 seed (the tests compare them bit for bit).
 
 Mapping of the paper's Theta to the configuration (``geometry_reading``):
@@ -37,13 +37,13 @@ How one scan k runs for the live rows (the rows not yet lost):
    :func:`~dh_tracker_control.core.tracker.estimate`, with per-row tables), the command
    from eq. (8) with per-row gains, the stage from
    :func:`~dh_tracker_sim.core.physics.stage_step_nm` and the metrics from
-   :class:`~dh_tracker_control.core.metrics.MetricsAccumulator`.
+   :class:`~dh_tracker_sim.core.metrics.MetricsAccumulator`.
 4. Rows that became lost are dropped from the live set; the loop ends when none is live.
 
 That is the numpy loop (``backend="numpy"`` or ``"numba"``, the latter with the compiled
 Poisson sampler). ``backend="fused"`` (the default ``"auto"`` when numba is installed)
 runs the same steps for each row in one compiled kernel,
-:func:`~dh_tracker_control.core.kernels.run_rows`: every row's whole closed loop over its
+:func:`~dh_tracker_tuning.core.kernels.run_rows`: every row's whole closed loop over its
 scans, stopped at its loss, rows spread over numba's threads (``threads=``), from the same
 precomputed tables (offsets, half-sum signs, peak tables) as the numpy loop. It gives the
 same metrics and the same work accounting (``scans_run``, ``scan_steps``,
@@ -64,12 +64,12 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from dh_tracker_control.core.tracker import Estimate
+from dh_tracker_sim.core.metrics import EpisodeMetrics, MetricsAccumulator
 from dh_tracker_sim.core.physics import stage_step_nm
 from dh_tracker_sim.core.rng import Stream, uniform
 
 from .episode import EpisodeConfig, episode_trajectories_nm, n_scans
-from .metrics import EpisodeMetrics, MetricsAccumulator
-from .tracker import Estimate
 
 __all__ = [
     "BACKENDS",
@@ -423,7 +423,7 @@ class BatchEvaluation:
     Attributes:
         theta: the parameter vectors, ``(P, 5)``.
         seeds: the episode seeds, ``(E,)``.
-        metrics: per-row :class:`~dh_tracker_control.core.metrics.EpisodeMetrics`.
+        metrics: per-row :class:`~dh_tracker_sim.core.metrics.EpisodeMetrics`.
         scans_run: scans of the loop that were run (to the last loss, or the episode's).
         scan_steps: row-scans simulated (sum over scans of the rows simulated).
         photon_samples: photon counts drawn (sum over simulated row-scans of the row's n).
@@ -527,7 +527,7 @@ def evaluate_batch(
         drop_lost: stop simulating rows once they are lost (their metrics are final then;
             the metrics are the same either way).
         backend: ``"fused"``: every row's whole closed loop in one compiled numba kernel
-            (:mod:`~dh_tracker_control.core.kernels`, threaded over rows, each row stopped
+            (:mod:`~dh_tracker_tuning.core.kernels`, threaded over rows, each row stopped
             at its loss); ``"numpy"`` / ``"numba"``: the vectorised numpy loop over scans
             with the numpy or numba Poisson sampler (:func:`poisson_inverse_fast`);
             ``"auto"``: ``"fused"`` when numba is installed, else ``"numpy"``. All give
@@ -543,7 +543,7 @@ def evaluate_batch(
     Raises:
         ValueError: bad shapes, non-finite or non-integral values, an unknown reading or
             backend, or an out-of-range parameter
-            (:class:`~dh_tracker_sim.core.validation.ConfigError`, naming it).
+            (:class:`~dh_tracker_common.core.validation.ConfigError`, naming it).
     """
     theta = _validate_theta(theta)
     configs = [theta_to_config(row, base, geometry_reading) for row in theta]   # validates

@@ -1,9 +1,9 @@
 """graph: start the tracker graph where ``ros2 launch`` is missing (the PyPI wheels).
 
-Each node of :data:`~dh_tracker_control.graph_description.GRAPH` runs in its own process,
+Each node of :data:`~dh_tracker_bringup.graph_description.GRAPH` runs in its own process,
 from its installed executable (what ``ros2 run`` would start), with the same params files
 as the launch file; ``--layout`` groups nodes into container processes instead
-(:data:`~dh_tracker_control.graph_description.LAYOUTS`). The command prints each
+(:data:`~dh_tracker_bringup.graph_description.LAYOUTS`). The command prints each
 episode's result, stops the graph when the instrument has finished, stops everything
 cleanly on Ctrl-C, and exits non-zero with a message naming the node if a node dies.
 
@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dh_tracker_sim.core.report import format_summary
+
 from .graph_description import (
     CLOCK_MODES,
     DEFAULT_LAYOUT,
@@ -34,7 +36,6 @@ from .graph_description import (
     params_files,
     processes,
 )
-from .report import format_summary
 
 __all__ = ["GraphProcess", "main", "node_command", "process_command", "stop_processes"]
 
@@ -169,8 +170,8 @@ def main(argv: list[str] | None = None) -> int:
 
     import rclpy
 
+    from dh_tracker_common import topics
     from dh_tracker_msgs.msg import EpisodeResult
-    from dh_tracker_sim import topics
 
     rclpy.init(args=None)
     node = rclpy.create_node("graph_monitor")

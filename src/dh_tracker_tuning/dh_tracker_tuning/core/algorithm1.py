@@ -1,14 +1,9 @@
-"""Particle Swarm Optimization and the paper's robust tuning loop (Sec. III, Algorithm 1).
+"""The paper's robust tuning loop (Sec. III, Algorithm 1): :func:`tune`.
 
-* :func:`minimize_pso`: global-best PSO with a SciPy-like interface. The objective takes
-  the whole swarm at once (``(P, D) -> (P,)``), which is what the batch evaluator wants.
-  Integer dimensions are rounded when evaluated, positions are clipped to the bounds, and
-  the full state can be checkpointed after every iteration and resumed to the identical
-  result.
-* :func:`refine`: local refinement of the continuous dimensions with
-  :func:`scipy.optimize.minimize` (the paper's ``fmincon`` step), integer dimensions fixed.
-* :func:`tune`: Algorithm 1: PSO on J over the training episodes, refinement with the
-  episodes fixed, validation on fresh seeds, restarts while the success rate is too low.
+PSO (:func:`~.pso.minimize_pso`) on J over the training episodes, local refinement
+(:func:`~.refine.refine`) with the episodes fixed, validation on fresh seeds, restarts while
+the success rate is too low. Every phase checkpoints, so an interrupted run resumes to the
+identical result.
 
 The cost, eq. (objective), is J = E[T_track] - alpha E[C_bar] - lambda Std(T_track) over
 the training episodes; the optimisers minimise -J. The paper gives no values for alpha and
@@ -22,7 +17,6 @@ import hashlib
 import json
 import math
 import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,10 +25,10 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import minimize
 
-from dh_tracker_sim.core.validation import ConfigError, check_int_range, check_range
+from dh_tracker_common.core.validation import ConfigError, check_int_range, check_range
 
+from .checkpoint import write_atomic
 from .episode import EpisodeConfig, n_scans
 from .evaluator import (
     GEOMETRY_READINGS,
@@ -44,24 +38,22 @@ from .evaluator import (
     evaluate_batch,
 )
 from .parallel import EpisodeSet, ParallelEvaluator, TuningInterruptedError
+from .pso import PsoIteration, PsoResult, minimize_pso
 from .recorded import RecordedEpisodes
+from .refine import RefineResult, refine
+from .search_space import check_bounds, check_integrality
 
 __all__ = [
     "PAPER_BOUNDS",
     "PAPER_INTEGRALITY",
     "PHASES",
-    "PsoIteration",
-    "PsoResult",
-    "RefineResult",
     "TuneAttempt",
     "TuneConfig",
     "TuneProgress",
     "TuneResult",
     "TuningInterruptedError",
     "ValidationResult",
-    "minimize_pso",
     "objective_j",
-    "refine",
     "tune",
     "validate_theta",
 ]
@@ -74,521 +66,6 @@ PAPER_BOUNDS: tuple[tuple[float, float], ...] = (
 #: n_CirclePts is the only integer dimension.
 PAPER_INTEGRALITY: tuple[bool, ...] = (False, False, True, False, False)
 
-_CHECKPOINT_FORMAT = "dh_tracker.pso_checkpoint"
-_CHECKPOINT_VERSION = 1
-
-
-# --------------------------------------------------------------------------- validation
-
-def _check_bounds(bounds: Any) -> tuple[Array, Array]:
-    """(low, high) arrays of shape (D,) from ``[(low, high), ...]`` or a scipy ``Bounds``."""
-    if hasattr(bounds, "lb") and hasattr(bounds, "ub"):
-        array = np.stack(np.broadcast_arrays(np.asarray(bounds.lb, dtype=float),
-                                             np.asarray(bounds.ub, dtype=float)), axis=-1)
-    else:
-        try:
-            array = np.asarray(bounds, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"bounds = {bounds!r} is not numeric; expected a sequence of "
-                             "(low, high) pairs, shape (D, 2)") from None
-    if array.ndim != 2 or array.shape[1] != 2 or array.shape[0] < 1:
-        raise ValueError(f"bounds has shape {array.shape}; expected a sequence of (low, high) "
-                         "pairs, shape (D, 2) with D >= 1")
-    for i, (low, high) in enumerate(array.tolist()):
-        if not (math.isfinite(low) and math.isfinite(high)):
-            raise ValueError(f"bounds[{i}] = ({low!r}, {high!r}) is not finite; expected "
-                             "finite low < high")
-        if not low < high:
-            raise ValueError(f"bounds[{i}] = ({low!r}, {high!r}) is empty; expected low < high")
-    return array[:, 0].copy(), array[:, 1].copy()
-
-
-def _check_integrality(integrality: Any, low: Array, high: Array) -> NDArray[np.bool_]:
-    dim = low.size
-    if integrality is None:
-        return np.zeros(dim, dtype=bool)
-    mask = np.asarray(integrality)
-    if mask.shape == ():
-        mask = np.full(dim, bool(mask))
-    if mask.shape != (dim,):
-        raise ValueError(f"integrality has shape {mask.shape}; expected ({dim},), one flag per "
-                         "dimension of bounds")
-    mask = mask.astype(bool)
-    for i in np.flatnonzero(mask).tolist():
-        if math.ceil(low[i]) > math.floor(high[i]):
-            raise ValueError(f"bounds[{i}] = ({float(low[i])!r}, {float(high[i])!r}) holds no "
-                             "integer; expected at least one for an integer dimension")
-    return mask
-
-
-def _check_count(name: str, value: Any, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name} = {value!r} is not an integer; expected an integer "
-                         f">= {minimum}")
-    if value < minimum:
-        raise ValueError(f"{name} = {value!r} is too small; expected an integer >= {minimum}")
-    return int(value)
-
-
-def _check_real(name: str, value: Any, low: float = 0.0, high: float = math.inf,
-                low_open: bool = False) -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} = {value!r} is not a number") from None
-    bad_low = number <= low if low_open else number < low
-    if math.isnan(number) or bad_low or number > high:
-        left = "(" if low_open else "["
-        raise ValueError(f"{name} = {value!r} is out of range; expected a value in "
-                         f"{left}{low:g}, {high:g}]")
-    return number
-
-
-def _as_generator(rng: Any) -> np.random.Generator:
-    if isinstance(rng, np.random.Generator):
-        return rng
-    if rng is None or (isinstance(rng, (int, np.integer, np.random.SeedSequence)) \
-            and not isinstance(rng, bool)):
-        return np.random.default_rng(rng)
-    raise ValueError(f"rng = {rng!r} is invalid; expected None, an int seed, a SeedSequence "
-                     "or a numpy Generator")
-
-
-# --------------------------------------------------------------------------- results
-
-@dataclass(frozen=True)
-class PsoResult:
-    """Result of :func:`minimize_pso` (SciPy ``OptimizeResult``-like).
-
-    Attributes:
-        x: best position found, shape ``(D,)`` (integer dimensions integral).
-        fun: objective at ``x``.
-        nit: iterations run (swarm evaluations), including those before a resume.
-        nfev: objective evaluations (particles evaluated).
-        success: True if the swarm's velocities collapsed (converged).
-        message: why it stopped.
-        history: best objective after each iteration, shape ``(nit,)``.
-        resumed_at: iteration the run was resumed from (0 for a fresh run).
-        x_history: best position after each iteration, shape ``(nit, D)``.
-    """
-
-    x: Array
-    fun: float
-    nit: int
-    nfev: int
-    success: bool
-    message: str
-    history: Array
-    resumed_at: int = 0
-    x_history: Array = field(default_factory=lambda: np.zeros((0, 0)))
-
-
-@dataclass(frozen=True)
-class PsoIteration:
-    """What the callback of :func:`minimize_pso` receives after each iteration (copies).
-
-    Attributes:
-        nit: iterations completed.
-        x, fun: best position and value so far.
-        positions: positions evaluated in this iteration, ``(P, D)``.
-        values: their objective values, ``(P,)``.
-        max_velocity: max |v| / (high - low) after the update.
-    """
-
-    nit: int
-    x: Array
-    fun: float
-    positions: Array
-    values: Array
-    max_velocity: float
-
-
-@dataclass
-class _SwarmState:
-    positions: Array
-    velocities: Array
-    pbest_x: Array
-    pbest_f: Array
-    gbest_x: Array
-    gbest_f: float
-    nit: int
-    nfev: int
-    history: list[float]
-    collapsed: bool = False
-    x_history: list[list[float]] = field(default_factory=list)
-
-
-# --------------------------------------------------------------------------- checkpoint
-
-def _encode(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return {"__ndarray__": value.tolist(), "dtype": str(value.dtype)}
-    if isinstance(value, dict):
-        return {k: _encode(v) for k, v in value.items()}
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (np.floating,)):
-        return float(value)
-    return value
-
-
-def _decode(value: Any) -> Any:
-    if isinstance(value, dict):
-        if "__ndarray__" in value:
-            return np.asarray(value["__ndarray__"], dtype=value["dtype"])
-        return {k: _decode(v) for k, v in value.items()}
-    return value
-
-
-def _rng_state(rng: np.random.Generator) -> dict[str, Any]:
-    return _encode(rng.bit_generator.state)
-
-
-def _restore_rng(state: dict[str, Any]) -> np.random.Generator:
-    state = _decode(state)
-    bit_generator = getattr(np.random, state["bit_generator"])()
-    bit_generator.state = state
-    return np.random.Generator(bit_generator)
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _save_checkpoint(path: Path, problem: dict[str, Any], state: _SwarmState,
-                     rng: np.random.Generator) -> None:
-    data = {
-        "format": _CHECKPOINT_FORMAT,
-        "version": _CHECKPOINT_VERSION,
-        "problem": problem,
-        "nit": state.nit,
-        "nfev": state.nfev,
-        "collapsed": state.collapsed,
-        "positions": state.positions.tolist(),
-        "velocities": state.velocities.tolist(),
-        "pbest_x": state.pbest_x.tolist(),
-        "pbest_f": state.pbest_f.tolist(),
-        "gbest_x": state.gbest_x.tolist(),
-        "gbest_f": state.gbest_f,
-        "history": list(state.history),
-        "x_history": state.x_history,
-        "rng": _rng_state(rng),
-    }
-    # Python's json writes floats with repr (exact round trip) and inf as Infinity.
-    _write_atomic(path, json.dumps(data))
-
-
-def _load_checkpoint(path: Path,
-                     problem: dict[str, Any]) -> tuple[_SwarmState, np.random.Generator]:
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ValueError(f"checkpoint {str(path)!r} cannot be read: {exc}") from exc
-    if data.get("format") != _CHECKPOINT_FORMAT or data.get("version") != _CHECKPOINT_VERSION:
-        raise ValueError(f"checkpoint {str(path)!r} is not a version {_CHECKPOINT_VERSION} "
-                         f"PSO checkpoint (format {data.get('format')!r}, version "
-                         f"{data.get('version')!r})")
-    saved = data["problem"]
-    for key, value in problem.items():
-        if saved.get(key) != value:
-            raise ValueError(f"checkpoint {str(path)!r} was written for another problem: "
-                             f"{key} = {saved.get(key)!r} there, {value!r} here; delete it or "
-                             "pass resume=False")
-    state = _SwarmState(
-        positions=np.asarray(data["positions"], dtype=float),
-        velocities=np.asarray(data["velocities"], dtype=float),
-        pbest_x=np.asarray(data["pbest_x"], dtype=float),
-        pbest_f=np.asarray(data["pbest_f"], dtype=float),
-        gbest_x=np.asarray(data["gbest_x"], dtype=float),
-        gbest_f=float(data["gbest_f"]),
-        nit=int(data["nit"]),
-        nfev=int(data["nfev"]),
-        history=[float(v) for v in data["history"]],
-        collapsed=bool(data["collapsed"]),
-        x_history=[[float(v) for v in x] for x in data.get("x_history", [])],
-    )
-    return state, _restore_rng(data["rng"])
-
-
-# --------------------------------------------------------------------------- PSO
-
-def _evaluable(positions: Array, integrality: NDArray[np.bool_], int_low: Array,
-               int_high: Array) -> Array:
-    """Positions as evaluated: integer dimensions rounded (half to even) into range."""
-    out = positions.copy()
-    if integrality.any():
-        out[:, integrality] = np.clip(np.round(positions[:, integrality]), int_low, int_high)
-    return out
-
-
-def minimize_pso(
-    func: Callable[[Array], ArrayLike],
-    bounds: Any,
-    *,
-    integrality: ArrayLike | None = None,
-    swarm_size: int = 64,
-    max_iter: int = 150,
-    rng: Any = None,
-    callback: Callable[[PsoIteration], Any] | None = None,
-    inertia: float = 0.7298,
-    cognitive: float = 1.49618,
-    social: float = 1.49618,
-    max_velocity: float = 0.5,
-    initial_velocity: float = 0.1,
-    velocity_tol: float = 1e-4,
-    x0: ArrayLike | None = None,
-    checkpoint: str | os.PathLike[str] | None = None,
-    resume: bool = True,
-    checkpoint_key: str | None = None,
-) -> PsoResult:
-    """Minimise ``func`` over a box with global-best Particle Swarm Optimization.
-
-    Each iteration evaluates the whole swarm, updates the personal and global bests, then
-    moves every particle: v <- w v + c1 r1 (p_best - x) + c2 r2 (g_best - x), with r1, r2
-    uniform in [0, 1) per particle and dimension, |v| clipped to ``max_velocity`` times the
-    bound width, x <- clip(x + v, low, high), and the velocity components that hit a bound
-    set to zero. Defaults are Clerc's constriction coefficients.
-
-    Args:
-        func: objective of the whole swarm: positions ``(P, D)`` -> values ``(P,)``.
-            Non-finite values count as +inf.
-        bounds: ``[(low, high)] * D`` (or an object with ``lb`` and ``ub``), low < high.
-        integrality: per-dimension flags (shape ``(D,)``); integer dimensions are rounded
-            to the nearest integer in bounds when evaluated, so ``func`` sees and ``x`` holds
-            integral values there. The particles' positions stay continuous.
-        swarm_size: P >= 2.
-        max_iter: maximum number of iterations (swarm evaluations), >= 1.
-        rng: int seed, SeedSequence, numpy Generator (used and advanced in place) or None
-            (fresh entropy). No global random state is used.
-        callback: called with a :class:`PsoIteration` after every iteration, after the
-            checkpoint is written; a true return value stops the run.
-        inertia, cognitive, social: w, c1, c2.
-        max_velocity: velocity clip, fraction of the bound width (> 0).
-        initial_velocity: initial velocities uniform in +/- this fraction of the width.
-        velocity_tol: stop when max |v| / width < this (velocities collapsed).
-        x0: optional initial positions for the first particles, shape ``(k, D)`` or
-            ``(D,)``, k <= P, inside the bounds; the rest are uniform in the box.
-        checkpoint: file to write the full state to (JSON, atomically) after every
-            iteration.
-        resume: with an existing ``checkpoint`` of the same problem, continue from it; the
-            result is identical to an uninterrupted run. ``rng`` and ``x0`` are then
-            ignored (the generator's state comes from the checkpoint); ``max_iter`` may
-            differ (a run can be extended).
-        checkpoint_key: identifies the objective (which the checkpoint cannot check
-            itself); a checkpoint written with another key is refused.
-
-    Returns:
-        :class:`PsoResult`.
-
-    Raises:
-        ValueError: bad bounds, integrality, counts, coefficients, ``x0``, objective output
-            shape, or a checkpoint of another problem; the message names the value.
-    """
-    low, high = _check_bounds(bounds)
-    dim = low.size
-    integ = _check_integrality(integrality, low, high)
-    swarm_size = _check_count("swarm_size", swarm_size, 2)
-    max_iter = _check_count("max_iter", max_iter, 1)
-    inertia = _check_real("inertia", inertia, -1.0, 1.0)
-    cognitive = _check_real("cognitive", cognitive)
-    social = _check_real("social", social)
-    max_velocity = _check_real("max_velocity", max_velocity, 0.0, low_open=True)
-    initial_velocity = _check_real("initial_velocity", initial_velocity)
-    velocity_tol = _check_real("velocity_tol", velocity_tol)
-    width = high - low
-    int_low = np.ceil(low[integ])
-    int_high = np.floor(high[integ])
-    vmax = max_velocity * width
-
-    problem = {
-        "low": low.tolist(), "high": high.tolist(), "integrality": integ.tolist(),
-        "swarm_size": swarm_size, "inertia": inertia, "cognitive": cognitive,
-        "social": social, "max_velocity": max_velocity, "initial_velocity": initial_velocity,
-        "velocity_tol": velocity_tol, "checkpoint_key": checkpoint_key,
-    }
-    path = Path(checkpoint) if checkpoint is not None else None
-
-    if path is not None and resume and path.exists():
-        state, gen = _load_checkpoint(path, problem)
-        resumed_at = state.nit
-    else:
-        gen = _as_generator(rng)
-        positions = low + width * gen.random((swarm_size, dim))
-        if x0 is not None:
-            start = np.atleast_2d(np.asarray(x0, dtype=float))
-            if start.ndim != 2 or start.shape[1] != dim or start.shape[0] > swarm_size:
-                raise ValueError(f"x0 has shape {np.shape(x0)}; expected (k, {dim}) with "
-                                 f"k <= swarm_size = {swarm_size}")
-            if not np.all(np.isfinite(start)) or np.any(start < low) or np.any(start > high):
-                raise ValueError(f"x0 = {start.tolist()!r} is not inside the bounds")
-            positions[:start.shape[0]] = start
-        velocities = initial_velocity * width * (2.0 * gen.random((swarm_size, dim)) - 1.0)
-        state = _SwarmState(
-            positions=positions, velocities=velocities,
-            pbest_x=_evaluable(positions, integ, int_low, int_high),
-            pbest_f=np.full(swarm_size, np.inf), gbest_x=_evaluable(positions[:1], integ,
-                                                                    int_low, int_high)[0],
-            gbest_f=math.inf, nit=0, nfev=0, history=[])
-        resumed_at = 0
-
-    stopped_by_callback = False
-    while not state.collapsed and state.nit < max_iter and not stopped_by_callback:
-        evaluated = _evaluable(state.positions, integ, int_low, int_high)
-        values = np.asarray(func(evaluated.copy()), dtype=float)
-        if values.shape != (swarm_size,):
-            raise ValueError(f"func returned shape {values.shape}; expected ({swarm_size},), "
-                             "one value per particle")
-        values = np.where(np.isfinite(values), values, np.inf)
-        state.nfev += swarm_size
-        better = values < state.pbest_f
-        state.pbest_x[better] = evaluated[better]
-        state.pbest_f[better] = values[better]
-        best = int(np.argmin(state.pbest_f))
-        if state.pbest_f[best] < state.gbest_f:
-            state.gbest_f = float(state.pbest_f[best])
-            state.gbest_x = state.pbest_x[best].copy()
-        state.history.append(state.gbest_f)
-        state.x_history.append(state.gbest_x.tolist())
-        state.nit += 1
-
-        r1 = gen.random((swarm_size, dim))
-        r2 = gen.random((swarm_size, dim))
-        velocities = (inertia * state.velocities
-                      + cognitive * r1 * (state.pbest_x - state.positions)
-                      + social * r2 * (state.gbest_x - state.positions))
-        velocities = np.clip(velocities, -vmax, vmax)
-        speed = float(np.max(np.abs(velocities) / width))
-        moved = state.positions + velocities
-        outside = (moved < low) | (moved > high)
-        state.positions = np.clip(moved, low, high)
-        state.velocities = np.where(outside, 0.0, velocities)
-        state.collapsed = speed < velocity_tol
-
-        if path is not None:
-            _save_checkpoint(path, problem, state, gen)
-        if callback is not None:
-            info = PsoIteration(nit=state.nit, x=state.gbest_x.copy(), fun=state.gbest_f,
-                                positions=evaluated, values=values.copy(), max_velocity=speed)
-            stopped_by_callback = bool(callback(info))
-
-    if state.collapsed:
-        success, message = True, "Swarm velocities collapsed below velocity_tol."
-    elif stopped_by_callback:
-        success, message = False, "Stopped by the callback."
-    else:
-        success, message = False, "Maximum number of iterations reached."
-    return PsoResult(x=state.gbest_x.copy(), fun=float(state.gbest_f), nit=state.nit,
-                     nfev=state.nfev, success=success, message=message,
-                     history=np.asarray(state.history, dtype=float), resumed_at=resumed_at,
-                     x_history=np.asarray(state.x_history, dtype=float).reshape(-1, dim))
-
-
-# --------------------------------------------------------------------------- refinement
-
-@dataclass(frozen=True)
-class RefineResult:
-    """Result of :func:`refine`.
-
-    Attributes:
-        x: refined point, shape ``(D,)`` (integer dimensions as in ``x0``, rounded).
-        fun: objective at ``x`` (never above the value at ``x0``).
-        fun0: objective at ``x0``.
-        nfev: objective evaluations.
-        success, message: from :func:`scipy.optimize.minimize`.
-        improved: whether ``x`` is better than ``x0``.
-    """
-
-    x: Array
-    fun: float
-    fun0: float
-    nfev: int
-    success: bool
-    message: str
-    improved: bool
-
-
-def refine(
-    func_scalar: Callable[[Array], float],
-    x0: ArrayLike,
-    bounds: Any,
-    integrality: ArrayLike | None = None,
-    *,
-    method: str = "Powell",
-    maxfev: int = 200,
-    options: dict[str, Any] | None = None,
-) -> RefineResult:
-    """Local refinement over the continuous dimensions, integer dimensions held fixed.
-
-    The continuous dimensions are rescaled to [0, 1] (their bounds), so the step sizes of
-    the local method do not depend on the units. ``"Powell"`` (derivative-free, the default,
-    suited to Monte-Carlo objectives with fixed seeds, which are piecewise constant) or
-    ``"L-BFGS-B"`` (finite differences), both with bounds.
-
-    Args:
-        func_scalar: objective of one point, shape ``(D,)`` -> float.
-        x0: start, shape ``(D,)``, inside the bounds.
-        bounds: as for :func:`minimize_pso`.
-        integrality: per-dimension integer flags, shape ``(D,)``.
-        method: ``"Powell"`` or ``"L-BFGS-B"``.
-        maxfev: budget of objective evaluations (>= 1).
-        options: extra options for :func:`scipy.optimize.minimize`.
-
-    Returns:
-        :class:`RefineResult`; the better of the start and the local optimum.
-    """
-    low, high = _check_bounds(bounds)
-    integ = _check_integrality(integrality, low, high)
-    if method not in ("Powell", "L-BFGS-B"):
-        raise ValueError(f"method = {method!r} is invalid; expected 'Powell' or 'L-BFGS-B'")
-    maxfev = _check_count("maxfev", maxfev, 1)
-    start = np.asarray(x0, dtype=float).copy()
-    if start.shape != low.shape or not np.all(np.isfinite(start)):
-        raise ValueError(f"x0 has shape {start.shape}; expected ({low.size},), finite")
-    if np.any(start < low) or np.any(start > high):
-        raise ValueError(f"x0 = {start.tolist()!r} is not inside the bounds")
-    start[integ] = np.clip(np.round(start[integ]), np.ceil(low[integ]), np.floor(high[integ]))
-    free = ~integ
-    nfev = 0
-
-    def full(z: Array) -> Array:
-        point = start.copy()
-        point[free] = low[free] + np.clip(z, 0.0, 1.0) * (high[free] - low[free])
-        return point
-
-    def scalar(z: Array) -> float:
-        nonlocal nfev
-        nfev += 1
-        value = float(func_scalar(full(z)))
-        return value if math.isfinite(value) else math.inf
-
-    fun0 = scalar((start[free] - low[free]) / (high[free] - low[free]))
-    if not free.any():
-        return RefineResult(start, fun0, fun0, nfev, True, "No continuous dimension.", False)
-    z0 = (start[free] - low[free]) / (high[free] - low[free])
-    opts: dict[str, Any] = ({"maxfev": maxfev, "xtol": 1e-3, "ftol": 1e-6}
-                            if method == "Powell" else {"maxfun": maxfev})
-    opts.update(options or {})
-    res = minimize(scalar, z0, method=method, bounds=[(0.0, 1.0)] * int(free.sum()),
-                   options=opts)
-    x_new = full(np.asarray(res.x, dtype=float))
-    f_new = float(res.fun)
-    if f_new < fun0:
-        return RefineResult(x_new, f_new, fun0, nfev, bool(res.success), str(res.message), True)
-    return RefineResult(start, fun0, fun0, nfev, bool(res.success), str(res.message), False)
-
-
-# --------------------------------------------------------------------------- tuning
 
 def _check_unit(name: str, value: Any) -> float:
     return check_range(name, value, 0.0, 1.0)
@@ -661,8 +138,8 @@ class TuneConfig:
         check_range("lambda_std", self.lambda_std, 0.0, 1e6)
         check_int_range("std_ddof", self.std_ddof, 0, 1)
         try:
-            low, high = _check_bounds(self.bounds)
-            integ = _check_integrality(self.integrality, low, high)
+            low, high = check_bounds(self.bounds)
+            integ = check_integrality(self.integrality, low, high)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
         if low.size != len(THETA_NAMES):
@@ -820,7 +297,7 @@ def validate_theta(theta: ArrayLike, base: EpisodeConfig, seeds: ArrayLike, t_va
             seeds' own Brownian motion.
         geometry_reading, backend: as for :func:`evaluate_batch`.
         evaluator: :func:`evaluate_batch` (None) or a drop-in such as a
-            :class:`~dh_tracker_control.core.parallel.ParallelEvaluator`.
+            :class:`~dh_tracker_tuning.core.parallel.ParallelEvaluator`.
     """
     period = base.scan.period_s
     val_base = dataclasses.replace(base, duration_s=float(t_val_s) + period)
@@ -968,7 +445,7 @@ class _RefineLog:
                     break          # a line cut by the interruption: evaluated again
                 self.values[tuple(float(v) for v in entry["x"])] = float(entry["f"])
         else:
-            _write_atomic(path, json.dumps({"key": key}) + "\n")
+            write_atomic(path, json.dumps({"key": key}) + "\n")
 
     def get(self, x: Array) -> float | None:
         return self.values.get(tuple(float(v) for v in x))
@@ -989,7 +466,7 @@ def _save_attempt(path: Path, key: str, refined: RefineResult | None, theta: Arr
                 "x": refined.x.tolist(), "fun": refined.fun, "fun0": refined.fun0,
                 "nfev": refined.nfev, "success": refined.success, "message": refined.message,
                 "improved": refined.improved}}
-    _write_atomic(path, json.dumps(data))
+    write_atomic(path, json.dumps(data))
 
 
 def _load_attempt(path: Path, key: str
@@ -1053,7 +530,7 @@ def tune(
         validation: the validation episodes, at least t_val + one scan long, no seed shared
             with ``train``; default: ``config.val_seeds`` simulated for t_val + one scan.
         evaluator: :func:`evaluate_batch` (None: in this thread) or a drop-in with its
-            signature, e.g. :class:`~dh_tracker_control.core.parallel.ParallelEvaluator`
+            signature, e.g. :class:`~dh_tracker_tuning.core.parallel.ParallelEvaluator`
             over a process pool or a Dask cluster (the same result).
         checkpoint_dir: directory for the PSO state of each attempt (``pso_attempt<i>.json``,
             written every iteration), the refinement's evaluations
@@ -1062,7 +539,7 @@ def tune(
         resume: continue from existing checkpoints (False: start over, overwriting them).
         callback: called with a :class:`TuneProgress` after every PSO iteration, every
             refinement evaluation, each validation and at the end; a true return value
-            stops the tuning: :class:`~dh_tracker_control.core.parallel.TuningInterruptedError` is
+            stops the tuning: :class:`~dh_tracker_tuning.core.parallel.TuningInterruptedError` is
             raised, the checkpoints up to that point are kept.
 
     Returns:

@@ -20,13 +20,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from dh_tracker_common.core.validation import check_range
+from dh_tracker_control.core.tracker import ControllerConfig, estimate, next_command_nm
 from dh_tracker_sim.core.config import MotionConfig, PsfConfig, ScanConfig, StageConfig
 from dh_tracker_sim.core.instrument import measure_scan
+from dh_tracker_sim.core.metrics import EpisodeMetrics, MetricsAccumulator
 from dh_tracker_sim.core.physics import brownian_trajectory_nm, scan_angles_rad, stage_step_nm
-from dh_tracker_sim.core.validation import check_range
-
-from .metrics import EpisodeMetrics, MetricsAccumulator
-from .tracker import ControllerConfig, estimate, next_command_nm
 
 __all__ = ["EpisodeBatch", "EpisodeConfig", "EpisodeTrace", "n_scans", "run_episodes"]
 

@@ -1,7 +1,7 @@
-"""ros2 launch dh_tracker_control tracker.launch.py [clock_mode:=realtime] [use_sim_hardware:=false]
+"""ros2 launch dh_tracker_bringup tracker.launch.py [clock_mode:=realtime] [use_sim_hardware:=false]
                                                     [layout:=sim_hardware]
 
-Starts the nodes of dh_tracker_control.graph_description.GRAPH with the installed params
+Starts the nodes of dh_tracker_bringup.graph_description.GRAPH with the installed params
 files, one process per node or grouped in containers as the layout says
 (graph_description.LAYOUTS). With use_sim_hardware:=false the simulated instrument and
 stage are left out, for real drivers that provide photon_scan and stage/state.
@@ -12,7 +12,7 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from dh_tracker_control.graph_description import DEFAULT_LAYOUT, LAYOUTS, params_files, processes
+from dh_tracker_bringup.graph_description import DEFAULT_LAYOUT, LAYOUTS, params_files, processes
 
 
 def _nodes(context):

@@ -1,8 +1,8 @@
 """Candidate evaluation through any ``concurrent.futures.Executor`` (processes, Dask, serial).
 
 :class:`ParallelEvaluator` has the call signature of
-:func:`~dh_tracker_control.core.evaluator.evaluate_batch` and gives the identical
-:class:`~dh_tracker_control.core.evaluator.BatchEvaluation`: the ``P x E`` grid of
+:func:`~dh_tracker_tuning.core.evaluator.evaluate_batch` and gives the identical
+:class:`~dh_tracker_tuning.core.evaluator.BatchEvaluation`: the ``P x E`` grid of
 (parameter vector, episode) closed loops is cut into blocks (blocks of Theta rows when the
 swarm is large, blocks of episodes as well when it is small, e.g. the single points of the
 refinement and the validation), each block runs ``evaluate_batch`` on a worker, and the
@@ -51,9 +51,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from dh_tracker_sim.core.metrics import EpisodeMetrics
+
 from .episode import EpisodeConfig
 from .evaluator import BatchEvaluation, evaluate_batch
-from .metrics import EpisodeMetrics
 
 __all__ = [
     "CACHE_SIZE",

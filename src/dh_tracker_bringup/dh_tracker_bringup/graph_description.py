@@ -42,7 +42,7 @@ GRAPH = (
     NodeSpec("dh_tracker_sim", "instrument", "instrument", hardware=True),
     NodeSpec("dh_tracker_sim", "stage", "stage", hardware=True),
     NodeSpec("dh_tracker_control", "tracker", "tracker"),
-    NodeSpec("dh_tracker_control", "supervisor", "supervisor", nice=10),
+    NodeSpec("dh_tracker_sim", "supervisor", "supervisor", nice=10),
 )
 
 #: the optional bag recorder (``graph --record DIR``); not part of the launch file's graph
@@ -61,7 +61,7 @@ class ProcessSpec:
 
     @property
     def package(self) -> str:
-        return self.nodes[0].package if len(self.nodes) == 1 else "dh_tracker_control"
+        return self.nodes[0].package if len(self.nodes) == 1 else "dh_tracker_bringup"
 
     @property
     def executable(self) -> str:
@@ -117,10 +117,10 @@ def processes(layout: str = DEFAULT_LAYOUT, sim_hardware: bool = True) -> list[P
 
 
 def config_dir() -> str:
-    """The installed config folder (share/dh_tracker_control/config)."""
+    """The installed config folder (share/dh_tracker_bringup/config)."""
     from ament_index_python.packages import get_package_share_directory
 
-    return os.path.join(get_package_share_directory("dh_tracker_control"), "config")
+    return os.path.join(get_package_share_directory("dh_tracker_bringup"), "config")
 
 
 def params_files(clock_mode: str, directory: str | None = None) -> list[str]:

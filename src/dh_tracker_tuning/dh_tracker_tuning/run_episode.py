@@ -1,6 +1,6 @@
 """run_episode: closed-loop episodes with the reference runner (one process, no ROS graph).
 
-    python -m dh_tracker_control.run_episode --duration-s 30 --episodes 4 --seed 0
+    python -m dh_tracker_tuning.run_episode --duration-s 30 --episodes 4 --seed 0
 """
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ import time
 import numpy as np
 
 from dh_tracker_sim.core import ConfigError, MotionConfig
+from dh_tracker_sim.core.metrics import first_passage_time_s
+from dh_tracker_sim.core.report import format_summary
 
 from .core.episode import EpisodeConfig, run_episodes
-from .core.metrics import first_passage_time_s
-from .report import format_summary
 
 __all__ = ["main"]
 

@@ -1,6 +1,6 @@
 """tune: PSO tuning of Theta = [G, R, n_CirclePts, r_scan, k_3] against recorded episodes.
 
-Runs Algorithm 1 (:func:`dh_tracker_control.core.pso.tune`) on episode bags (or, without
+Runs Algorithm 1 (:func:`dh_tracker_tuning.core.algorithm1.tune`) on episode bags (or, without
 ``--episodes``, on simulated episodes of the configured seeds) and writes to ``--output-dir``:
 
 * ``tuned_params.yaml``: ``instrument:`` and ``tracker:`` sections with the tuned values
@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from .core.pso import PAPER_BOUNDS
+from .core.algorithm1 import PAPER_BOUNDS
 
 __all__ = ["OPTIONS", "Option", "TuningJob", "main", "prepare", "tuned_parameters",
            "write_outputs"]
@@ -194,12 +194,12 @@ def prepare(values: Mapping[str, Any]) -> TuningJob:
             another D than ``diffusion_um2_per_s``.
         ConfigError: invalid model or Algorithm 1 settings (naming them).
     """
+    from dh_tracker_control.core.tracker import ControllerConfig
     from dh_tracker_sim.core.config import MotionConfig, PsfConfig, ScanConfig
 
+    from .core.algorithm1 import TuneConfig
     from .core.episode import EpisodeConfig
-    from .core.pso import TuneConfig
     from .core.recorded import RecordedEpisodes
-    from .core.tracker import ControllerConfig
 
     o = _check(values)
     d = o["diffusion_um2_per_s"]
@@ -278,8 +278,8 @@ def write_outputs(job: TuningJob, result: Any, wall_time_s: float) -> dict[str, 
     """Write tuned_params.yaml, tuning_report.json and tuning_history.png; their paths."""
     import yaml
 
+    from .core.checkpoint import write_atomic
     from .core.evaluator import THETA_NAMES
-    from .core.pso import _write_atomic
 
     out = job.output_dir
     out.mkdir(parents=True, exist_ok=True)
@@ -288,7 +288,7 @@ def write_outputs(job: TuningJob, result: Any, wall_time_s: float) -> dict[str, 
               f"{job.base.motion.diffusion_um2_per_s:g} um^2/s: J = {result.j:.6g} s, "
               f"rho = {result.rho:.3g}.\n# Load after config/graph.yaml: graph --params-file "
               f"{out / 'tuned_params.yaml'}\n")
-    _write_atomic(out / "tuned_params.yaml", header + yaml.safe_dump(
+    write_atomic(out / "tuned_params.yaml", header + yaml.safe_dump(
         {node: {"ros__parameters": p} for node, p in params.items()}, sort_keys=False))
     attempts = [{
         "attempt": a.attempt, "j": a.j, "rho": a.validation.rho,
@@ -328,7 +328,7 @@ def write_outputs(job: TuningJob, result: Any, wall_time_s: float) -> dict[str, 
                         for k, v in dataclasses.asdict(job.config).items()},
         "base_config": dataclasses.asdict(job.base),
     }
-    _write_atomic(out / "tuning_report.json", json.dumps(report, indent=1, default=str))
+    write_atomic(out / "tuning_report.json", json.dumps(report, indent=1, default=str))
     paths = {"params": out / "tuned_params.yaml", "report": out / "tuning_report.json"}
     try:
         import matplotlib
@@ -358,8 +358,8 @@ def write_outputs(job: TuningJob, result: Any, wall_time_s: float) -> dict[str, 
 def run(job: TuningJob, *, callback: Callable[[Any], Any] | None = None,
         stop: Callable[[], bool] | None = None) -> tuple[Any, float]:
     """Run the tuning of ``job`` (executor from its options); (TuneResult, wall time s)."""
+    from .core.algorithm1 import tune
     from .core.parallel import ParallelEvaluator, make_executor
-    from .core.pso import tune
 
     o = job.options
     started = time.monotonic()
@@ -398,9 +398,9 @@ def main(argv: list[str] | None = None) -> int:
     """The ``tune`` command; returns the exit code (2: bad options, 130: interrupted)."""
     args = vars(_parser().parse_args(argv))
     quiet = args.pop("quiet")
-    from dh_tracker_sim.core.validation import ConfigError
+    from dh_tracker_common.core.validation import ConfigError
 
-    from .core.pso import TuningInterruptedError
+    from .core.parallel import TuningInterruptedError
 
     try:
         job = prepare(args)

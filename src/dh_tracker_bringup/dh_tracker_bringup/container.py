@@ -7,7 +7,7 @@ nodes only share the process, its DDS participant and one executor, so messages 
 them skip the inter-process transport (Fast DDS delivers them within the process) and no
 wake-up of another process is needed on that hop. Every node still runs on its own with
 ``ros2 run`` as well; which processes a graph uses is chosen by its layout
-(:data:`dh_tracker_control.graph_description.LAYOUTS`).
+(:data:`dh_tracker_bringup.graph_description.LAYOUTS`).
 """
 
 from __future__ import annotations
@@ -33,19 +33,19 @@ def _factory(name: str) -> tuple[Callable[[], Node], Callable[[Node], bool] | No
 
         return Stage, None
     if name == "tracker":
-        from .tracker_node import Tracker
+        from dh_tracker_control.tracker_node import Tracker
 
         return Tracker, None
-    from .supervisor_node import Supervisor
+    from dh_tracker_sim.supervisor_node import Supervisor
 
     return Supervisor, None
 
 
 def main(args: list[str] | None = None) -> None:
-    """Entry point of ``ros2 run dh_tracker_control container NODE [NODE ...]``."""
+    """Entry point of ``ros2 run dh_tracker_bringup container NODE [NODE ...]``."""
     from rclpy.utilities import remove_ros_args
 
-    from dh_tracker_sim.ros_params import run_nodes
+    from dh_tracker_common.params import run_nodes
 
     argv = list(sys.argv if args is None else args)
     names = remove_ros_args(argv)[1:]

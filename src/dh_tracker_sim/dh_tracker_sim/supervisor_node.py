@@ -2,7 +2,7 @@
 
 Pairs each photon scan (whose centre is the stage position x_s[k]) with the particle's
 ground truth x_p[k] by stamp, accounts the tracking error with the same
-:class:`~dh_tracker_control.core.metrics.MetricsAccumulator` as the reference runner, and
+:class:`~dh_tracker_sim.core.metrics.MetricsAccumulator` as the reference runner, and
 publishes ``episode/result`` when the episode ends or, with ``end_episode_on_loss``, as
 soon as |x_s - x_p| > gamma (then it asks the instrument to end the episode).
 """
@@ -17,10 +17,10 @@ from geometry_msgs.msg import PointStamped
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
+from dh_tracker_common import topics
+from dh_tracker_common.core.validation import check_range
+from dh_tracker_common.params import CallbackTiming, Param, declare, run_node, validate_changes
 from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult, PhotonScan
-from dh_tracker_sim import topics
-from dh_tracker_sim.core.validation import check_range
-from dh_tracker_sim.ros_params import CallbackTiming, Param, declare, run_node, validate_changes
 
 from .core.metrics import MetricsAccumulator
 
@@ -199,7 +199,7 @@ def _nan_m(value_nm: float) -> float:
 
 
 def main(args: list[str] | None = None) -> None:
-    """Entry point of ``ros2 run dh_tracker_control supervisor``."""
+    """Entry point of ``ros2 run dh_tracker_sim supervisor``."""
     run_node(Supervisor, args)
 
 

@@ -1,0 +1,3 @@
+"""dh_tracker_bringup: the graph description, the graph command, the component container and the
+launch file.
+"""

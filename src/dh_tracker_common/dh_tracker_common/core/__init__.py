@@ -1,0 +1,1 @@
+"""Pure-Python core of dh_tracker_common (no ROS imports)."""
