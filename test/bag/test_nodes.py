@@ -55,6 +55,58 @@ def test_graph_record_keeps_every_message_and_splits_episodes(graph_harness, tmp
     np.testing.assert_allclose(episodes.trajectories_nm, want.trajectories_nm, atol=1e-6)
 
 
+def _find_child(parent_pid: int, needle: str, timeout_s: float = 60.0) -> int:
+    """The pid of a child process of ``parent_pid`` whose command line contains ``needle``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for pid in filter(str.isdigit, os.listdir("/proc")):
+            try:
+                stat = open(f"/proc/{pid}/stat").read()
+                cmd = open(f"/proc/{pid}/cmdline").read()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == parent_pid and needle in cmd:
+                return int(pid)
+        time.sleep(0.02)
+    raise AssertionError(f"no child {needle} of {parent_pid}")
+
+
+def test_graph_record_keeps_every_message_from_a_stalled_recorder(graph_harness, tmp_path):
+    """The former flaky `/clock 997 >= 1000`: a recorder descheduled for a few ms on a busy
+    machine lost /clock samples, whose writer kept only 10 (the loop topics keep 1000) and had
+    overwritten them before the reliable repair. Here the recorder is stopped for 60 ms every
+    110 ms (SIGSTOP/SIGCONT) all through the episode: every topic must still be complete."""
+    g = graph_harness
+    bag = tmp_path / "stalled"
+    proc = subprocess.Popen([str(BRINGUP_BIN / "graph"), "--duration-s", "1", "--seed", "3",
+                             "--record", str(bag), "--timeout-s", "150"], env=g.env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        rec = _find_child(proc.pid, "recorder")
+        stalls = 0
+        while proc.poll() is None:
+            try:
+                os.kill(rec, signal.SIGSTOP)
+                time.sleep(0.06)
+                os.kill(rec, signal.SIGCONT)
+            except ProcessLookupError:
+                break
+            stalls += 1
+            time.sleep(0.05)
+        _, err = proc.communicate(timeout=200)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err[-3000:]
+    assert stalls >= 5, stalls
+    with BagReader(bag) as reader:
+        counts = {t.topic: t.count for t in reader.topics()}
+    for topic in ("/clock", "/photon_scan", "/particle/ground_truth", "/stage/command",
+                  "/tracker/estimate"):
+        assert counts[topic] >= 2000, counts
+    assert counts["/stage/state"] >= 2001, counts
+
+
 def test_sigkill_recorder_then_recover_reads_up_to_the_last_chunk(graph_harness, tmp_path):
     g = graph_harness
     from geometry_msgs.msg import PointStamped

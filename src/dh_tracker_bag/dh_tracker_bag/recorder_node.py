@@ -204,36 +204,29 @@ def main(args: list[str] | None = None) -> None:
     down at once: the recorder first drains what the DDS readers still hold (until no
     message arrives for ``DRAIN_QUIET_S``, at most ``DRAIN_MAX_S``), then closes the bag.
     """
-    import signal
     import sys
 
     import rclpy
     from rclpy.exceptions import InvalidParameterValueException, ParameterException
-    from rclpy.signals import SignalHandlerOptions
 
-    from dh_tracker_common.params import make_executor
+    from dh_tracker_common.params import init_ros, make_executor, spin_once_or_stop
 
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = {"signal": 0}
-
-    def on_signal(signum: int, _frame: object) -> None:
-        if stop["signal"]:                    # a second signal: stop draining
-            raise KeyboardInterrupt
-        stop["signal"] = signum
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    # SIGINT/SIGTERM set stop.received (a second one raises KeyboardInterrupt: stop
+    # draining); rclpy's handlers would shut the context down before the drain.
+    _, _, stop = init_ros(args)
     node = None
     try:
-        node = Recorder()
+        node = Recorder()      # declare() refuses an undeclared override first
         executor = make_executor()
         executor.add_node(node)
-        while rclpy.ok() and not stop["signal"] and not node.done:
-            executor.spin_once(timeout_sec=0.1)
+        while not stop.received and not node.done:
+            if not spin_once_or_stop(executor, 0.1):
+                break
         deadline = time.monotonic() + DRAIN_MAX_S
         last, quiet_since = node.received, time.monotonic()
         while rclpy.ok() and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.02)
+            if not spin_once_or_stop(executor, 0.02):
+                break
             if node.received != last:
                 last, quiet_since = node.received, time.monotonic()
             elif time.monotonic() - quiet_since >= DRAIN_QUIET_S:

@@ -112,14 +112,21 @@ def stop_processes(procs: Iterable[subprocess.Popen], timeout_s: float = 5.0) ->
 
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--clock-mode", choices=CLOCK_MODES, default="lockstep")
+    parser = argparse.ArgumentParser(
+        prog="graph", description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        epilog="Options without a default here take the params files' values "
+               "(config/graph.yaml: a 10 s episode, 1 episode, seed 0, D = 1 um^2/s).")
+    parser.add_argument("--clock-mode", choices=CLOCK_MODES, default="lockstep",
+                        help="lockstep: deterministic, as fast as the machine allows; "
+                             "realtime: 2 kHz timers, as hardware")
     parser.add_argument("--layout", choices=tuple(LAYOUTS), default=DEFAULT_LAYOUT,
-                        help="which nodes share a process (default: one process per node)")
+                        help="which nodes share a process (separate: one process per node)")
     parser.add_argument("--params-file", action="append", default=[],
                         help="extra params file, loaded after the defaults (repeatable)")
     parser.add_argument("--duration-s", type=float, help="episode length, s")
-    parser.add_argument("--episodes", type=int, help="number of episodes")
+    parser.add_argument("--episodes", type=int,
+                        help="number of episodes (0: run episodes forever, until Ctrl-C)")
     parser.add_argument("--seed", type=int, help="seed of the first episode")
     parser.add_argument("--diffusion-um2-per-s", type=float, help="D, um^2/s")
     parser.add_argument("--no-sim-hardware", action="store_true",
@@ -132,6 +139,52 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
+def exit_description(code: int) -> str:
+    """``code 1`` or ``SIGKILL (signal 9)`` for a Popen return code."""
+    if code < 0:
+        try:
+            return f"{signal.Signals(-code).name} (signal {-code})"
+        except ValueError:
+            return f"signal {-code}"
+    return f"code {code}"
+
+
+def declared_parameters(spec: NodeSpec) -> set[str]:
+    """The parameters a graph node declares (its table, plus what rclpy declares itself)."""
+    import importlib
+
+    tables = {"instrument": ("dh_tracker_sim.instrument_node", "INSTRUMENT_PARAMS"),
+              "stage": ("dh_tracker_sim.stage_node", "STAGE_PARAMS"),
+              "tracker": ("dh_tracker_control.tracker_node", "TRACKER_PARAMS"),
+              "supervisor": ("dh_tracker_sim.supervisor_node", "SUPERVISOR_PARAMS"),
+              "recorder": ("dh_tracker_bag.recorder_node", "RECORDER_PARAMS")}
+    module, table = tables[spec.name]
+    names = {p.name for p in getattr(importlib.import_module(module), table)}
+    return names | {"use_sim_time", "start_type_description_service"}
+
+
+def check_graph_params(files: list[str], specs: Iterable[NodeSpec]) -> str | None:
+    """One line describing the first problem of the params files for these nodes: a file
+    that does not parse (file, line, problem) or an override a node does not declare."""
+    from dh_tracker_common.core.params_files import (
+        ParamsFileError,
+        check_params_files,
+        own_overrides,
+        unknown_overrides_message,
+    )
+
+    try:
+        parsed = check_params_files(files)
+    except ParamsFileError as error:
+        return f"invalid params file: {error}"
+    for spec in specs:
+        overrides = own_overrides(parsed, [], "/" + spec.name)
+        message = unknown_overrides_message(spec.name, overrides, declared_parameters(spec))
+        if message:
+            return f"invalid parameters: {message}"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the graph; returns the process exit code."""
     args = _parse(argv)
@@ -140,6 +193,12 @@ def main(argv: list[str] | None = None) -> int:
         if not os.path.isfile(f):
             print(f"graph: params file {f} does not exist", file=sys.stderr)
             return 2
+    specs = [n for p in processes(args.layout, sim_hardware=not args.no_sim_hardware)
+             for n in p.nodes] + ([RECORDER] if args.record else [])
+    problem = check_graph_params(files, specs)
+    if problem:
+        print(f"graph: {problem}", file=sys.stderr)
+        return 2
     instrument = {k: v for k, v in (("episode_duration_s", args.duration_s),
                                     ("episodes", args.episodes), ("seed", args.seed),
                                     ("diffusion_um2_per_s", args.diffusion_um2_per_s))
@@ -212,8 +271,8 @@ def main(argv: list[str] | None = None) -> int:
             failed = {n: c for n, c in exited.items()}
             if failed:
                 for name, rc in failed.items():
-                    print(f"graph: node '{name}' exited unexpectedly with code {rc}",
-                          file=sys.stderr)
+                    print(f"graph: node '{name}' exited unexpectedly with "
+                          f"{exit_description(rc)}", file=sys.stderr)
                 code = 1
                 break
             if args.timeout_s and time.monotonic() - started > args.timeout_s:

@@ -30,8 +30,9 @@ from rclpy.parameter import Parameter
 
 from .core.validation import ConfigError
 
-__all__ = ["M_PER_NM", "CallbackTiming", "Param", "declare", "make_executor", "queue_qos",
-           "run_node", "run_nodes", "validate_changes"]
+__all__ = ["M_PER_NM", "CallbackTiming", "Param", "StopSignals", "check_overrides",
+           "checked_params_files", "declare", "init_ros", "make_executor", "queue_qos",
+           "run_node", "run_nodes", "spin_once_or_stop", "validate_changes"]
 
 #: environment variable naming a folder: nodes then write per-callback timings there
 PROFILE_ENV = "DH_TRACKER_PROFILE"
@@ -78,12 +79,24 @@ class Param:
                               f"{', '.join(self.choices)}")
 
 
-def declare(node: Node, params: Sequence[Param]) -> dict[str, Any]:
+#: (arguments, parsed params files) of this process, set by :func:`init_ros`
+_PROCESS_ARGS: dict[str, Any] = {}
+
+
+def declare(node: Node, params: Sequence[Param], also: Sequence[str] = ()) -> dict[str, Any]:
     """Declare ``params`` on ``node`` and return ``{name: value}`` after overrides.
 
+    In a process started by :func:`init_ros` (every node's ``main``), an override in the
+    node's own params-file section that is neither in ``params`` nor in ``also`` (names
+    the node declares itself afterwards) is refused before the node creates anything.
+
     Raises:
-        ConfigError: if an override is not one of a parameter's ``choices``.
+        ConfigError: if an override is not one of a parameter's ``choices``, or names a
+            parameter the node does not declare.
     """
+    if _PROCESS_ARGS:
+        check_overrides(node, _PROCESS_ARGS["files"], _PROCESS_ARGS["argv"],
+                        also=[p.name for p in params] + list(also))
     values = {}
     for p in params:
         node.declare_parameter(p.name, p.default, p.descriptor())
@@ -242,6 +255,98 @@ def make_executor(context: Any = None) -> Any:
     return SingleThreadedExecutor(context=context)
 
 
+def check_overrides(node: Node, files: Sequence[Any], argv: Sequence[str],
+                    also: Sequence[str] = ()) -> None:
+    """Refuse a node whose own params-file section (or ``-p NODE:NAME:=VALUE``) sets a
+    parameter it does not declare: rcl would ignore it silently.
+
+    Raises:
+        ConfigError: one line naming each such parameter, where it is set, and the closest
+            declared name.
+    """
+    from .core.params_files import own_overrides, unknown_overrides_message
+
+    overrides = own_overrides(files, argv, node.get_fully_qualified_name())
+    declared = list(node.list_parameters([], 0).names) + list(also)
+    message = unknown_overrides_message(node.get_name(), overrides, declared)
+    if message:
+        raise ConfigError(message)
+
+
+def checked_params_files(argv: Sequence[str]) -> list[Any]:
+    """The params files of ``argv``'s ``--ros-args``, parsed; a bad one ends the process
+    with exit code 2 and one line (file, line, problem) before rclpy reads it."""
+    import sys
+
+    from .core.params_files import check_params_files, params_files_in_args
+
+    try:
+        return check_params_files(params_files_in_args(argv))
+    except ConfigError as error:
+        print(f"invalid params file: {error}", file=sys.stderr, flush=True)
+        raise SystemExit(2) from None
+
+
+class StopSignals:
+    """SIGINT/SIGTERM set a flag instead of raising inside a callback.
+
+    rclpy's own handler shuts the context down under running callbacks (``failed to create
+    timer: the given context is not valid``, ``publisher's context is invalid``) and raises
+    KeyboardInterrupt inside them (``[FATAL] Exception in 'timers' callback`` from the
+    EventsExecutor). With this, a spin loop checks :attr:`received` and ends cleanly; a
+    second signal raises KeyboardInterrupt (to abandon a slow clean-up)."""
+
+    def __init__(self) -> None:
+        import signal
+
+        self.received = 0
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._on_signal)
+
+    def _on_signal(self, signum: int, _frame: object) -> None:
+        if self.received:
+            raise KeyboardInterrupt
+        self.received = signum
+
+
+def init_ros(args: Sequence[str] | None) -> tuple[list[str], list[Any], StopSignals]:
+    """rclpy.init for a node process: params files checked first (one line on error),
+    invalid ROS arguments as one line, and :class:`StopSignals` instead of rclpy's signal
+    handlers. Returns the arguments, the parsed params files and the signal flag."""
+    import sys
+
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    argv = list(sys.argv if args is None else args)
+    files = checked_params_files(argv)
+    try:
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as error:  # RCLInvalidROSArgsError and the like: no traceback
+        first = str(error).splitlines()[0] if str(error) else type(error).__name__
+        print(f"invalid ROS arguments: {first}", file=sys.stderr, flush=True)
+        raise SystemExit(2) from None
+    _PROCESS_ARGS.update(argv=argv, files=files)
+    return argv, files, StopSignals()
+
+
+def spin_once_or_stop(executor: Any, timeout_sec: float) -> bool:
+    """``executor.spin_once``; False once the context has been shut down (also when that
+    happened during the call and made a callback fail), so the caller stops spinning."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    try:
+        executor.spin_once(timeout_sec=timeout_sec)
+    except ExternalShutdownException:
+        return False
+    except Exception:
+        if rclpy.ok():
+            raise
+        return False
+    return rclpy.ok()
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
              finished: Callable[[Node], bool] | None = None) -> None:
     """The body of every node's ``main()``: init, spin until shutdown (or ``finished``),
@@ -260,13 +365,13 @@ def run_nodes(nodes: Sequence[tuple[Callable[[], Node], Callable[[Node], bool] |
 
     import rclpy
     from rclpy.exceptions import InvalidParameterValueException, ParameterException
-    from rclpy.executors import ExternalShutdownException
 
-    rclpy.init(args=args)
+    argv, files, stop = init_ros(args)
     created: list[Node] = []
     try:
         for factory, _ in nodes:
             created.append(factory())
+            check_overrides(created[-1], files, argv)
         executor = make_executor()
         for node in created:
             executor.add_node(node)
@@ -277,14 +382,15 @@ def run_nodes(nodes: Sequence[tuple[Callable[[], Node], Callable[[Node], bool] |
         gc.collect()
         gc.freeze()
         next_check = 0.0
-        while True:
-            executor.spin_once(timeout_sec=0.1)
+        while not stop.received:
+            if not spin_once_or_stop(executor, 0.1):
+                break
             now = time.monotonic()
             if now >= next_check:   # at most every 20 ms, not after every message
                 next_check = now + 0.02
-                if not rclpy.ok() or (watched and all(done(node) for node, done in watched)):
+                if watched and all(done(node) for node, done in watched):
                     break
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except KeyboardInterrupt:
         pass
     except (ConfigError, InvalidParameterValueException, ParameterException) as error:
         print(f"invalid parameters: {error}", file=sys.stderr, flush=True)

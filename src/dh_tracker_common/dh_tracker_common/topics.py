@@ -14,7 +14,9 @@
 LOOP: reliable, keep last 1000, volatile. Lockstep needs every message (a lost scan would
 stall the loop until the re-send timeout); on loopback reliability costs little. A reliable
 keep-last writer overwrites samples a slow reader has not acknowledged, so the depth (0.5 s
-at 2 kHz) is what lets a busy subscriber (supervisor, recorder) keep every message.
+at 2 kHz) is what lets a busy subscriber (supervisor, recorder) keep every message. The
+lockstep instrument's /clock uses LOOP too (not the customary depth 10, which lost /clock
+samples to a recorder stalled for ~10 ms).
 STATE: reliable, transient local: a node that starts late still gets the current stage
 position, as from a latched topic. The stage's writer keeps the last 1000 states
 (STATE_PUBLISHER_QOS), so that a reader that falls behind (a recorder) still gets every one;

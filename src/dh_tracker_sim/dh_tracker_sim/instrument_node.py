@@ -111,7 +111,11 @@ class Instrument(Node):
         self._truth_pub = self.create_publisher(PointStamped, topics.GROUND_TRUTH, topics.LOOP_QOS)
         self._event_pub = self.create_publisher(EpisodeEvent, topics.EPISODE_EVENT,
                                                 topics.EVENTS_QOS)
-        self._clock_pub = self.create_publisher(ClockMsg, "/clock", 10) if self._lockstep else None
+        # /clock keeps LOOP_QOS's 1000 samples like every loop topic: with the usual depth
+        # 10, a recorder that falls 5 ms behind (a busy machine) lost /clock samples the
+        # writer had already overwritten (test_graph_record_keeps_every_message...).
+        self._clock_pub = self.create_publisher(ClockMsg, "/clock", topics.LOOP_QOS) \
+            if self._lockstep else None
         self._timing = timing = CallbackTiming.from_env(self.get_name())
         self._send_scan = timing.wrap("publish photon_scan", self._scan_pub.publish)
         self._send_truth = timing.wrap("publish ground_truth", self._truth_pub.publish)

@@ -49,7 +49,7 @@ class Tuner(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("tuner", **kwargs)
-        values = declare(self, TUNER_PARAMS)
+        values = declare(self, TUNER_PARAMS, also=list(_ARRAYS))
         from rcl_interfaces.msg import ParameterDescriptor
 
         for name, o in _ARRAYS.items():
