@@ -45,10 +45,15 @@ def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run dh_tracker_bringup container NODE [NODE ...]``."""
     from rclpy.utilities import remove_ros_args
 
-    from dh_tracker_common.params import run_nodes
+    from dh_tracker_common.params import checked_params_files, run_nodes
 
     argv = list(sys.argv if args is None else args)
-    names = remove_ros_args(argv)[1:]
+    checked_params_files(argv)        # one line, before rcl parses (and refuses) them
+    try:
+        names = remove_ros_args(argv)[1:]
+    except Exception as error:  # RCLInvalidROSArgsError: one line, no traceback
+        print(f"invalid ROS arguments: {str(error).splitlines()[0]}", file=sys.stderr)
+        raise SystemExit(2) from None
     unknown = [n for n in names if n not in CONTAINABLE]
     if not names or unknown or len(set(names)) != len(names):
         print(f"container: nodes {names} are not allowed; expected distinct names among "
