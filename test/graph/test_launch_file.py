@@ -1,7 +1,15 @@
 """The launch file without `launch`: the wheels have no launch/launch_ros, so this test
 executes tracker.launch.py against minimal stand-ins of the few launch APIs it uses and
 checks that it starts exactly the processes the `graph` command starts, with the same
-executables, arguments, params files (in load order) and niceness."""
+executables, arguments, params files (in load order) and niceness, and that it shuts the
+launch down when the instrument's process exits, as the `graph` command stops.
+
+The stand-ins keep the signatures of ROS 2 Jazzy's launch (ros2/launch, jazzy branch):
+``RegisterEventHandler(event_handler)``, ``EmitEvent(*, event)``,
+``launch.events.Shutdown(*, reason='reason not given', due_to_sigint=False)``,
+``OnProcessExit(*, target_action=None, on_exit)`` whose callable ``on_exit`` gets
+``(ProcessExited event, context)``; the event has ``returncode`` and ``action``. A call
+that the real API would reject is a TypeError here too."""
 
 from __future__ import annotations
 
@@ -32,12 +40,42 @@ class _LaunchConfiguration:
         return context[self.name]
 
 
+class _RegisterEventHandler:
+    def __init__(self, event_handler):
+        self.event_handler = event_handler
+
+
+class _EmitEvent:
+    def __init__(self, *, event, **kwargs):
+        self.event = event
+
+
+class _Shutdown:
+    def __init__(self, *, reason="reason not given", due_to_sigint=False):
+        self.reason, self.due_to_sigint = reason, due_to_sigint
+
+
+class _OnProcessExit:
+    def __init__(self, *, target_action=None, on_exit, **kwargs):
+        self.target_action, self.on_exit = target_action, on_exit
+
+
+class _ProcessExited:
+    def __init__(self, action, returncode):
+        self.action, self.returncode = action, returncode
+
+
 @pytest.fixture
 def launch_stubs(monkeypatch):
-    """Stand-ins for launch, launch.actions, launch.substitutions and launch_ros.actions."""
+    """Stand-ins for launch, launch.actions, launch.event_handlers, launch.events,
+    launch.substitutions and launch_ros.actions."""
     modules = {
         "launch": {"LaunchDescription": _Recorded},
-        "launch.actions": {"DeclareLaunchArgument": _Recorded, "OpaqueFunction": _Recorded},
+        "launch.actions": {"DeclareLaunchArgument": _Recorded, "OpaqueFunction": _Recorded,
+                           "RegisterEventHandler": _RegisterEventHandler,
+                           "EmitEvent": _EmitEvent},
+        "launch.event_handlers": {"OnProcessExit": _OnProcessExit},
+        "launch.events": {"Shutdown": _Shutdown},
         "launch.substitutions": {"LaunchConfiguration": _LaunchConfiguration},
         "launch_ros": {},
         "launch_ros.actions": {"Node": _Recorded},
@@ -49,6 +87,11 @@ def launch_stubs(monkeypatch):
 
 
 def _launch(arguments: dict[str, str]) -> list[_Recorded]:
+    """The Node actions the launch file starts."""
+    return [a for a in _launch_all(arguments) if isinstance(a, _Recorded)]
+
+
+def _launch_all(arguments: dict[str, str]) -> list:
     namespace = runpy.run_path(str(LAUNCH_FILE))
     description = namespace["generate_launch_description"]()
     actions = description.args[0]
@@ -86,6 +129,7 @@ def test_launch_file_starts_what_the_graph_command_starts(launch_stubs, layout, 
 
 def test_launch_file_without_sim_hardware_and_with_a_params_file(launch_stubs, tmp_path):
     extra = str(tmp_path / "tuned.yaml")
+    (tmp_path / "tuned.yaml").write_text("tracker:\n  ros__parameters:\n    k3_nm_per_rad: 60.0\n")
     nodes = _launch({"use_sim_hardware": "false", "params_file": extra})
     started = {n.kwargs["executable"] for n in nodes}
     assert started == {"tracker", "supervisor"}
@@ -96,3 +140,33 @@ def test_launch_file_without_sim_hardware_and_with_a_params_file(launch_stubs, t
 def test_launch_file_rejects_an_unknown_layout(launch_stubs):
     with pytest.raises(ValueError, match="layout = 'nope'"):
         _launch({"layout": "nope"})
+
+
+@pytest.mark.parametrize("layout", sorted(LAYOUTS))
+def test_the_launch_shuts_down_when_the_instrument_process_exits(launch_stubs, layout):
+    actions = _launch_all({"layout": layout})
+    nodes = [a for a in actions if isinstance(a, _Recorded)]
+    handlers = [a.event_handler for a in actions if isinstance(a, _RegisterEventHandler)]
+    with_instrument = [n for n, p in zip(nodes, processes(layout), strict=True)
+                       if any(s.name == "instrument" for s in p.nodes)]
+    assert len(handlers) == 1 and isinstance(handlers[0], _OnProcessExit)
+    assert handlers[0].target_action is with_instrument[0]
+    for code, reason in ((0, "finished its episodes"), (1, "exited with code 1")):
+        emitted = handlers[0].on_exit(_ProcessExited(with_instrument[0], code), {})
+        assert len(emitted) == 1 and isinstance(emitted[0], _EmitEvent)
+        assert isinstance(emitted[0].event, _Shutdown) and reason in emitted[0].event.reason
+
+
+def test_without_sim_hardware_nothing_ends_the_launch(launch_stubs):
+    actions = _launch_all({"use_sim_hardware": "false"})
+    assert not [a for a in actions if isinstance(a, _RegisterEventHandler)]
+
+
+def test_the_launch_file_checks_the_params_files(launch_stubs, tmp_path):
+    wrong = tmp_path / "wrong.yaml"
+    wrong.write_text("tracker:\n  ros__parameters:\n    k3_nm_per_rd: 60.0\n")
+    with pytest.raises(RuntimeError, match="did you mean k3_nm_per_rad"):
+        _launch({"params_file": str(wrong)})
+    wrong.write_text("tracker: [\n")
+    with pytest.raises(RuntimeError, match=f"invalid params file: {wrong}:2"):
+        _launch({"params_file": str(wrong)})

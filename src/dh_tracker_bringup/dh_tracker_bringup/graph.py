@@ -33,6 +33,7 @@ from .graph_description import (
     RECORDER,
     NodeSpec,
     ProcessSpec,
+    check_graph_params,
     params_files,
     processes,
 )
@@ -147,42 +148,6 @@ def exit_description(code: int) -> str:
         except ValueError:
             return f"signal {-code}"
     return f"code {code}"
-
-
-def declared_parameters(spec: NodeSpec) -> set[str]:
-    """The parameters a graph node declares (its table, plus what rclpy declares itself)."""
-    import importlib
-
-    tables = {"instrument": ("dh_tracker_sim.instrument_node", "INSTRUMENT_PARAMS"),
-              "stage": ("dh_tracker_sim.stage_node", "STAGE_PARAMS"),
-              "tracker": ("dh_tracker_control.tracker_node", "TRACKER_PARAMS"),
-              "supervisor": ("dh_tracker_sim.supervisor_node", "SUPERVISOR_PARAMS"),
-              "recorder": ("dh_tracker_bag.recorder_node", "RECORDER_PARAMS")}
-    module, table = tables[spec.name]
-    names = {p.name for p in getattr(importlib.import_module(module), table)}
-    return names | {"use_sim_time", "start_type_description_service"}
-
-
-def check_graph_params(files: list[str], specs: Iterable[NodeSpec]) -> str | None:
-    """One line describing the first problem of the params files for these nodes: a file
-    that does not parse (file, line, problem) or an override a node does not declare."""
-    from dh_tracker_common.core.params_files import (
-        ParamsFileError,
-        check_params_files,
-        own_overrides,
-        unknown_overrides_message,
-    )
-
-    try:
-        parsed = check_params_files(files)
-    except ParamsFileError as error:
-        return f"invalid params file: {error}"
-    for spec in specs:
-        overrides = own_overrides(parsed, [], "/" + spec.name)
-        message = unknown_overrides_message(spec.name, overrides, declared_parameters(spec))
-        if message:
-            return f"invalid parameters: {message}"
-    return None
 
 
 def main(argv: list[str] | None = None) -> int:

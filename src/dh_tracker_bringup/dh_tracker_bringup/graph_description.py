@@ -17,10 +17,12 @@ names and parameters in every layout. bench/bench_graph.py measures them.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 __all__ = ["CLOCK_MODES", "DEFAULT_LAYOUT", "GRAPH", "LAYOUTS", "RECORDER", "NodeSpec",
-           "ProcessSpec", "config_dir", "params_files", "processes"]
+           "ProcessSpec", "check_graph_params", "config_dir", "declared_parameters",
+           "params_files", "processes"]
 
 CLOCK_MODES = ("lockstep", "realtime")
 
@@ -136,3 +138,39 @@ def params_files(clock_mode: str, directory: str | None = None) -> list[str]:
     if clock_mode == "realtime":
         files.append(os.path.join(directory, "realtime.yaml"))
     return files
+
+
+def declared_parameters(spec: NodeSpec) -> set[str]:
+    """The parameters a graph node declares (its table, plus what rclpy declares itself)."""
+    import importlib
+
+    tables = {"instrument": ("dh_tracker_sim.instrument_node", "INSTRUMENT_PARAMS"),
+              "stage": ("dh_tracker_sim.stage_node", "STAGE_PARAMS"),
+              "tracker": ("dh_tracker_control.tracker_node", "TRACKER_PARAMS"),
+              "supervisor": ("dh_tracker_sim.supervisor_node", "SUPERVISOR_PARAMS"),
+              "recorder": ("dh_tracker_bag.recorder_node", "RECORDER_PARAMS")}
+    module, table = tables[spec.name]
+    names = {p.name for p in getattr(importlib.import_module(module), table)}
+    return names | {"use_sim_time", "start_type_description_service"}
+
+
+def check_graph_params(files: list[str], specs: Iterable[NodeSpec]) -> str | None:
+    """One line describing the first problem of the params files for these nodes: a file
+    that does not parse (file, line, problem) or an override a node does not declare."""
+    from dh_tracker_common.core.params_files import (
+        ParamsFileError,
+        check_params_files,
+        own_overrides,
+        unknown_overrides_message,
+    )
+
+    try:
+        parsed = check_params_files(files)
+    except ParamsFileError as error:
+        return f"invalid params file: {error}"
+    for spec in specs:
+        overrides = own_overrides(parsed, [], "/" + spec.name)
+        message = unknown_overrides_message(spec.name, overrides, declared_parameters(spec))
+        if message:
+            return f"invalid parameters: {message}"
+    return None

@@ -1,18 +1,39 @@
 """ros2 launch dh_tracker_bringup tracker.launch.py [clock_mode:=realtime] [use_sim_hardware:=false]
-                                                    [layout:=sim_hardware]
+                                                    [layout:=sim_hardware] [params_file:=FILE]
 
 Starts the nodes of dh_tracker_bringup.graph_description.GRAPH with the installed params
 files, one process per node or grouped in containers as the layout says
 (graph_description.LAYOUTS). With use_sim_hardware:=false the simulated instrument and
 stage are left out, for real drivers that provide photon_scan and stage/state.
+
+Like the ``graph`` command, the launch ends when the process holding the instrument exits
+(it does after its last episode with ``shutdown_when_done``, the default): an OnProcessExit
+handler emits launch's Shutdown event, which stops the other nodes with SIGINT. The params
+files are checked first: a YAML error or a parameter a node does not declare stops the
+launch with one line naming the file, line and the closest declared name.
 """
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from dh_tracker_bringup.graph_description import DEFAULT_LAYOUT, LAYOUTS, params_files, processes
+from dh_tracker_bringup.graph_description import (
+    DEFAULT_LAYOUT,
+    LAYOUTS,
+    check_graph_params,
+    params_files,
+    processes,
+)
+
+
+def _on_instrument_exit(event, context):
+    code = event.returncode
+    reason = ("the instrument finished its episodes" if code == 0
+              else f"the instrument exited with code {code}")
+    return [EmitEvent(event=Shutdown(reason=reason))]
 
 
 def _nodes(context):
@@ -21,13 +42,21 @@ def _nodes(context):
     extra = LaunchConfiguration("params_file").perform(context)
     layout = LaunchConfiguration("layout").perform(context)
     files = params_files(mode) + ([extra] if extra else [])
-    # A container hosts several nodes under their own names: no name remapping for it.
-    return [
-        Node(package=proc.package, executable=proc.executable, name=proc.remap_node_name,
-             arguments=proc.arguments, parameters=files, output="screen",
-             prefix=" ".join(proc.prefix) or None)
-        for proc in processes(layout, sim_hardware=sim)
-    ]
+    procs = processes(layout, sim_hardware=sim)
+    problem = check_graph_params(files, [n for p in procs for n in p.nodes])
+    if problem:
+        raise RuntimeError(problem)
+    actions = []
+    for proc in procs:
+        # A container hosts several nodes under their own names: no name remapping for it.
+        node = Node(package=proc.package, executable=proc.executable,
+                    name=proc.remap_node_name, arguments=proc.arguments, parameters=files,
+                    output="screen", prefix=" ".join(proc.prefix) or None)
+        actions.append(node)
+        if any(n.name == "instrument" for n in proc.nodes):
+            actions.append(RegisterEventHandler(OnProcessExit(target_action=node,
+                                                              on_exit=_on_instrument_exit)))
+    return actions
 
 
 def generate_launch_description():
