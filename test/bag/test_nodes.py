@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 import pytest
-from bag_helpers import BRINGUP_BIN
+from bag_helpers import BAG_BIN, BRINGUP_BIN
 
 from dh_tracker_bag.core import BagReader, recover
 from dh_tracker_tuning.core.recorded import RecordedEpisodes
@@ -220,3 +220,37 @@ def test_episode_bag_topics_and_qos_are_the_graphs():
         mine, graph = episode_bags._QOS[key], to_bag_qos(profile)
         assert (mine.history, mine.depth, mine.reliability, mine.durability) == \
             (graph.history, graph.depth, graph.reliability, graph.durability), key
+
+
+def test_record_a_replay_misses_none_of_the_first_messages(graph_harness, tmp_path):
+    """`record -o copy` first, then `play SRC --wait-for-subscribers 1`: the player starts
+    only once the recorder has subscribed every played topic. Without the wait the copy
+    missed each topic's first messages (those published before the recorder discovered the
+    player's new publishers: 210-240 per loop topic at rate 2 here, 22-27 at rate 0.5 in the
+    issue)."""
+    from dh_tracker_bag.core import BagReader as Reader
+    from dh_tracker_tuning.episode_bags import library_config, write_episode_bag
+
+    g = graph_harness
+    src, copy = tmp_path / "src", tmp_path / "copy"
+    write_episode_bag(src, seed=7, config=library_config(1.0, 0.5))
+    bag_bin = BAG_BIN
+    rec = subprocess.Popen([str(bag_bin / "record"), "-o", str(copy)], env=g.env,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        play = subprocess.run([str(bag_bin / "play"), str(src), "--rate", "2",
+                               "--wait-for-subscribers", "1", "--qos-depth", "10000"],
+                              env=g.env, capture_output=True, text=True, timeout=120)
+        assert play.returncode == 0, play.stderr[-2000:]
+    finally:
+        rec.send_signal(signal.SIGINT)
+        _, err = rec.communicate(timeout=30)
+    assert rec.returncode == 0, err[-2000:]
+    with Reader(src) as a, Reader(copy) as b:
+        # every message of an episode bag starts with a Header: compare stamps, in order
+        # (the transport may pad the CDR bytes at the end)
+        want = {t.topic: [m.data[4:12] for m in a.messages([t.topic])] for t in a.topics()}
+        got = {t.topic: [m.data[4:12] for m in b.messages([t.topic])] for t in b.topics()}
+    assert set(got) == set(want)
+    for topic, msgs in want.items():
+        assert got[topic] == msgs, (topic, len(got[topic]), len(msgs))

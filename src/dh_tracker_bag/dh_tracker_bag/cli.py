@@ -5,6 +5,7 @@ process with the flags as parameters (anything after ``--ros-args`` is passed on
     record -o my_bag                      # every topic, until Ctrl-C
     record -o my_bag /photon_scan /stage/command --max-duration-s 10
     play my_bag --rate 0.5 --loop --remap /photon_scan:=/replay/photon_scan
+    record -o copy & play my_bag --wait-for-subscribers 1   # a copy that misses nothing
     info my_bag
     recover my_bag                        # after the recorder was killed
 """
@@ -87,12 +88,18 @@ def play_main(argv: list[str] | None = None) -> int:
     p.add_argument("--clock", type=float, default=0.0, metavar="HZ",
                    help="publish /clock at this rate")
     p.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
-                   help="wait until every topic has N subscribers")
+                   help="wait until every topic has N subscribers (1 with a `record` "
+                        "started first: the recording misses none of the first messages)")
+    p.add_argument("--qos-depth", type=int, default=0, metavar="N",
+                   help="publisher history depth (0: the recorded publishers'); a larger "
+                        "one lets a slow reliable subscriber fall further behind without "
+                        "losing messages")
     a = p.parse_args(own)
     params: dict[str, object] = {"bag": a.bag, "rate": float(a.rate), "loop": a.loop,
                                  "start_offset_s": float(a.start_offset_s),
                                  "start_paused": a.start_paused, "clock_hz": float(a.clock),
-                                 "wait_for_subscribers": a.wait_for_subscribers}
+                                 "wait_for_subscribers": a.wait_for_subscribers,
+                                 "qos_depth": a.qos_depth}
     if a.topics:
         params["topics"] = ",".join(a.topics)
     if a.remap:
