@@ -80,6 +80,25 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-42}"
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
 
+# Loopback only, for real: with LOCALHOST, rmw_fastrtps still advertises the host's own
+# address; this Fast DDS profile (shared memory + UDPv4 on 127.0.0.1, discovery by
+# initial peers on 127.0.0.1) with SYSTEM_DEFAULT (the rmw keeps the profile's discovery
+# settings) advertises loopback locators only. Not applied with your own profile file
+# (FASTRTPS_/FASTDDS_DEFAULT_PROFILES_FILE) or another range: ROS_AUTOMATIC_DISCOVERY_RANGE=
+# SUBNET before sourcing this file opts out (the nodes and commands apply the same rule,
+# dh_tracker_common.dds).
+_dh_profile="$_dh_root/src/dh_tracker_common/dh_tracker_common/fastdds_loopback.xml"
+case "$RMW_IMPLEMENTATION" in
+  rmw_fastrtps*)
+    if [ "$ROS_AUTOMATIC_DISCOVERY_RANGE" = LOCALHOST ] && [ -f "$_dh_profile" ] \
+        && [ -z "${FASTRTPS_DEFAULT_PROFILES_FILE:-}${FASTDDS_DEFAULT_PROFILES_FILE:-}" ]; then
+      export FASTRTPS_DEFAULT_PROFILES_FILE="$_dh_profile"
+      export FASTDDS_DEFAULT_PROFILES_FILE="$_dh_profile"
+      export ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT
+    fi ;;
+esac
+unset _dh_profile
+
 unset -f _dh_prepend
 unset _dh_root _dh_venv _dh_lib
 if [ -n "$_dh_nounset" ]; then set -u; fi

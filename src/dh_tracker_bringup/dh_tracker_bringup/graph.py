@@ -195,6 +195,9 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
 
     from dh_tracker_common import topics
+    from dh_tracker_common.dds import use_loopback_profile
+
+    use_loopback_profile()          # this process and the nodes it starts: loopback only
     from dh_tracker_msgs.msg import EpisodeResult
 
     rclpy.init(args=None)

@@ -318,8 +318,11 @@ def init_ros(args: Sequence[str] | None) -> tuple[list[str], list[Any], StopSign
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
+    from .dds import use_loopback_profile
+
     argv = list(sys.argv if args is None else args)
     files = checked_params_files(argv)
+    use_loopback_profile()
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as error:  # RCLInvalidROSArgsError and the like: no traceback

@@ -1,0 +1,56 @@
+<?xml version="1.0" encoding="UTF-8" ?>
+<!--
+  Fast DDS profile of the dh-tracker workspace: loopback only, for real.
+
+  With ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, rmw_fastrtps (Jazzy, Fast DDS 2.14) sends
+  discovery to 127.0.0.1 only, but adds its own UDPv4 transport on every interface and an
+  "any address" metatraffic locator: each participant advertises the host's own address.
+  This profile is the loopback configuration instead: shared memory plus UDPv4 restricted
+  to 127.0.0.1, builtin transports off, discovery by initial peers on 127.0.0.1, no
+  multicast. It takes effect with ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT (the rmw
+  then keeps the profile's discovery settings); test/graph/test_loopback.py checks that
+  every locator a participant advertises is loopback.
+
+  Applied by env.sh and by the nodes and commands (dh_tracker_common.dds.use_loopback_profile)
+  when ROS_AUTOMATIC_DISCOVERY_RANGE is unset or LOCALHOST, the RMW is Fast DDS and neither
+  FASTRTPS_DEFAULT_PROFILES_FILE nor FASTDDS_DEFAULT_PROFILES_FILE is set. Opt out with
+  ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET (other hosts) or by setting your own profile file.
+-->
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>dh_tracker_shm</transport_id>
+        <type>SHM</type>
+      </transport_descriptor>
+      <transport_descriptor>
+        <transport_id>dh_tracker_udp_loopback</transport_id>
+        <type>UDPv4</type>
+        <!-- participants on this host found through initial peers 127.0.0.1, ids 0..31 -->
+        <maxInitialPeersRange>32</maxInitialPeersRange>
+        <interfaceWhiteList>
+          <address>127.0.0.1</address>
+        </interfaceWhiteList>
+      </transport_descriptor>
+    </transport_descriptors>
+    <participant profile_name="dh_tracker_loopback" is_default_profile="true">
+      <rtps>
+        <builtin>
+          <!-- discovery: unicast to 127.0.0.1 only; no multicast locator is created when
+               a unicast one is given -->
+          <initialPeersList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </initialPeersList>
+          <metatrafficUnicastLocatorList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </metatrafficUnicastLocatorList>
+        </builtin>
+        <userTransports>
+          <transport_id>dh_tracker_shm</transport_id>
+          <transport_id>dh_tracker_udp_loopback</transport_id>
+        </userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>

@@ -1,0 +1,125 @@
+"""Loopback only, for real: every locator the graph's DDS participants advertise is on
+127.0.0.1 (or shared memory), read from their SPDP announcements.
+
+With ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST alone, rmw_fastrtps advertised the host's own
+address (e.g. 192.0.2.2) as a unicast locator. With the loopback profile
+(dh_tracker_common/fastdds_loopback.xml, applied by env.sh, the node runners and the graph
+command), participants announce themselves to the initial peers 127.0.0.1 at the ports of
+participant ids 0..31: this test binds the discovery ports of two unused ids and parses the
+RTPS DATA(p) messages it receives (ParameterList PIDs 0x2f-0x33, 0x48: Locator_t = kind,
+port, 16-byte address)."""
+
+from __future__ import annotations
+
+import select
+import socket
+import struct
+import subprocess
+import time
+from pathlib import Path
+
+from dh_tracker_common.dds import PROFILE, PROFILE_VARS, use_loopback_profile
+
+ROOT = Path(__file__).resolve().parents[2]
+LOCATOR_PIDS = {0x2F: "unicast", 0x30: "multicast", 0x31: "default_unicast",
+                0x32: "metatraffic_unicast", 0x33: "metatraffic_multicast",
+                0x48: "default_multicast"}
+KIND_UDPV4, KIND_SHM = 1, 16
+SPDP_WRITER = b"\x00\x01\x00\xc2"
+
+
+def spdp_locators(packet: bytes) -> tuple[bytes, list[tuple[str, int, int, bytes]]]:
+    """(GUID prefix, [(which, kind, port, address)]) of an RTPS message's SPDP DATA."""
+    found: list[tuple[str, int, int, bytes]] = []
+    if packet[:4] != b"RTPS":
+        return b"", found
+    prefix, i = packet[8:20], 20
+    while i + 4 <= len(packet):
+        sid, flags = packet[i], packet[i + 1]
+        e = "<" if flags & 1 else ">"
+        (n,) = struct.unpack(e + "H", packet[i + 2:i + 4])
+        body = packet[i + 4:i + 4 + n] if n else packet[i + 4:]
+        if sid == 0x15 and body[8:12] == SPDP_WRITER:            # DATA from the SPDP writer
+            q = 4 + struct.unpack(e + "H", body[2:4])[0]
+            if flags & 0x02:                                     # inline QoS: skip it
+                while True:
+                    pid, plen = struct.unpack(e + "HH", body[q:q + 4])
+                    q += 4 + plen
+                    if pid == 1:
+                        break
+            pe = "<" if body[q:q + 2] in (b"\x00\x03", b"\x00\x01") else ">"
+            q += 4
+            while q + 4 <= len(body):
+                pid, plen = struct.unpack(pe + "HH", body[q:q + 4])
+                if pid == 1:                                     # PID_SENTINEL
+                    break
+                if pid in LOCATOR_PIDS:
+                    kind, port = struct.unpack(pe + "iI", body[q + 4:q + 12])
+                    found.append((LOCATOR_PIDS[pid], kind, port, body[q + 12:q + 28]))
+                q += 4 + plen
+        if n == 0:
+            break
+        i += 4 + n
+    return prefix, found
+
+
+def test_every_advertised_locator_is_loopback(graph):
+    socks = []
+    for pid in (28, 29):                 # ids no participant of this test takes
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 7400 + 250 * graph.domain + 10 + 2 * pid))
+        socks.append(s)
+    for name in ("instrument", "stage", "tracker", "supervisor"):
+        graph.start(name, **({"episode_duration_s": 1000.0} if name == "instrument" else {}))
+    participants: dict[bytes, list] = {}
+    deadline = time.monotonic() + 8.0
+    try:
+        while time.monotonic() < deadline and len(participants) < 5:
+            ready, _, _ = select.select(socks, [], [], 0.2)
+            for s in ready:
+                prefix, locators = spdp_locators(s.recv(65536))
+                if locators:
+                    participants[prefix] = locators
+    finally:
+        for s in socks:
+            s.close()
+    # the four node processes and this test's own participant
+    assert len(participants) >= 5, participants
+    for prefix, locators in participants.items():
+        kinds = {kind for _, kind, _, _ in locators}
+        assert kinds <= {KIND_UDPV4, KIND_SHM}, (prefix.hex(), locators)
+        for which, kind, _port, address in locators:
+            if kind == KIND_UDPV4:
+                assert address[12] == 127, (prefix.hex(), which, socket.inet_ntoa(address[12:]))
+            assert "multicast" not in which, (prefix.hex(), locators)
+
+
+def test_the_profile_rules():
+    env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    assert use_loopback_profile(env) and env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"
+    assert all(env[v] == str(PROFILE) for v in PROFILE_VARS)
+    assert use_loopback_profile(env)                         # again: still in effect
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"          # the opt-out takes it off
+    assert not use_loopback_profile(env) and not any(v in env for v in PROFILE_VARS)
+    own = {"FASTRTPS_DEFAULT_PROFILES_FILE": "/etc/my_dds.xml"}
+    assert not use_loopback_profile(own) and own == {"FASTRTPS_DEFAULT_PROFILES_FILE":
+                                                     "/etc/my_dds.xml"}
+    cyclone = {"RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}
+    assert not use_loopback_profile(cyclone) and "ROS_AUTOMATIC_DISCOVERY_RANGE" not in cyclone
+    unset: dict[str, str] = {}
+    assert use_loopback_profile(unset)
+
+
+def test_env_sh_applies_the_profile_and_subnet_opts_out():
+    def run(prefix: str) -> dict[str, str]:
+        out = subprocess.run(["bash", "-c", f"{prefix} . ./env.sh >/dev/null && env"],
+                             cwd=ROOT, capture_output=True, text=True, check=True,
+                             env={"PATH": "/usr/bin:/bin", "HOME": "/tmp"})
+        return dict(line.split("=", 1) for line in out.stdout.splitlines() if "=" in line)
+
+    default = run("")
+    assert default["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"
+    assert Path(default["FASTRTPS_DEFAULT_PROFILES_FILE"]).name == PROFILE.name
+    subnet = run("export ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET;")
+    assert subnet["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
+    assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in subnet
