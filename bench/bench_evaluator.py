@@ -1,6 +1,6 @@
 """Throughput of the batch evaluator's backends (not a test; prints and writes numbers).
 
-    python bench/bench_evaluator.py      (imports the cores from src/; no build needed)
+    python bench/bench_evaluator.py [--loop] [--out FILE]   (the cores from src/; no build)
 
 Measured side by side in one run, on the same swarms of P parameter vectors x E episodes
 (D = 1 um^2/s by default):
@@ -28,14 +28,15 @@ until its whole batch is lost, so it does more work for the same metrics).
 
 The variants (a: numpy, b, c, d, e) are timed round-robin ``--rounds`` times and the best
 time of each is kept, so load from other processes hits them alike; the per-row loop runs
-once. Results go to bench/results/evaluator.json, with the range of the 1-minute load
+once, and only with ``--loop`` (it takes minutes even at ``--episodes 4 --duration-s 1``).
+Results go to ``--out`` (default: a new build/bench/evaluator_<time>.json; the committed
+figures are bench/results/evaluator.json, made with ``--loop``), with the range of the 1-minute load
 average (/proc/loadavg) around each variant's timings: the machine may be shared, compare
 only numbers of one run.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -44,7 +45,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from benchlib import PAPER_OPTIMUM, ROOT, load, use_source_tree
+from benchlib import PAPER_OPTIMUM, load, out_path, parser, use_source_tree
 
 use_source_tree()
 
@@ -264,15 +265,19 @@ def compile_time() -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--params", type=int, default=64)
-    parser.add_argument("--episodes", type=int, default=4)
-    parser.add_argument("--duration-s", type=float, default=0.5)
-    parser.add_argument("--diffusion", type=float, default=1.0)
-    parser.add_argument("--no-loop", action="store_true", help="skip the per-row loop")
-    parser.add_argument("--rounds", type=int, default=5, help="timing rounds per variant")
-    parser.add_argument("--out", type=Path, default=ROOT / "bench/results/evaluator.json")
-    args = parser.parse_args()
+    p = parser(__doc__.split("\n\n")[0], "evaluator")
+    p.add_argument("--params", type=int, default=64, help="parameter vectors P per swarm")
+    p.add_argument("--episodes", type=int, default=4, help="episodes E per vector")
+    p.add_argument("--duration-s", type=float, default=0.5, help="episode length, s")
+    p.add_argument("--diffusion", type=float, default=1.0, help="D, um^2/s")
+    p.add_argument("--loop", action="store_true",
+                   help="also time the per-row loop baseline (slow: minutes even at "
+                        "--episodes 4 --duration-s 1; the committed results include it)")
+    p.add_argument("--no-loop", action="store_true",
+                   help="(the default now) skip the per-row loop")
+    p.add_argument("--rounds", type=int, default=5, help="timing rounds per variant")
+    args = p.parse_args()
+    args.out = out_path(args, "evaluator")
 
     base = EpisodeConfig(duration_s=args.duration_s,
                          motion=MotionConfig(diffusion_um2_per_s=args.diffusion))
@@ -290,10 +295,9 @@ def main() -> None:
     if HAVE_NUMBA:
         sw["tracked_only"] = tracked_only(sw["tracking"], base, seeds)
     for name, theta in sw.items():
-        results[name] = bench_swarm(name, theta, base, seeds, loop=not args.no_loop,
+        results[name] = bench_swarm(name, theta, base, seeds, loop=args.loop and not args.no_loop,
                                     rounds=args.rounds)
     results["machine"]["load_average_end"] = load()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2) + "\n")
     print(f"wrote {args.out}")
 

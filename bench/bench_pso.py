@@ -19,21 +19,20 @@ bound when only the first iterations ran) and times the converged swarm's cost.
 
 ``--time-limit-s`` stops the PSO after the iteration that passes the limit (the
 extrapolation then adds the remaining iterations at the pace of the last ten). The results
-file (bench/results/pso.json) is rewritten after every iteration, so an interrupted run
+file (``--out``; default: a new build/bench/pso_<time>.json, the committed figures are
+bench/results/pso.json and pso_full.json) is rewritten after every iteration, so an interrupted run
 leaves the iterations so far.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
 import time
-from pathlib import Path
 
 import numpy as np
-from benchlib import PAPER_OPTIMUM, ROOT, load, use_source_tree
+from benchlib import PAPER_OPTIMUM, load, out_path, parser, use_source_tree
 
 use_source_tree()
 
@@ -46,17 +45,17 @@ from dh_tracker_tuning.core.pso import minimize_pso  # noqa: E402
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--diffusion", type=float, default=1.0, help="D, um^2/s")
-    parser.add_argument("--max-iter", type=int, default=3, help="PSO iterations to run")
-    parser.add_argument("--backend", default="auto")
-    parser.add_argument("--threads", type=int, default=None, help="numba threads")
-    parser.add_argument("--time-limit-s", type=float, default=None,
-                        help="stop the PSO after the iteration that passes this wall time")
-    parser.add_argument("--no-converged", action="store_true",
-                        help="skip timing the converged swarm")
-    parser.add_argument("--out", type=Path, default=ROOT / "bench/results/pso.json")
-    args = parser.parse_args()
+    p = parser(__doc__.split("\n\n")[0], "pso")
+    p.add_argument("--diffusion", type=float, default=1.0, help="D, um^2/s")
+    p.add_argument("--max-iter", type=int, default=3, help="PSO iterations to run")
+    p.add_argument("--backend", default="auto", help="evaluator backend")
+    p.add_argument("--threads", type=int, default=None, help="numba threads (None: all)")
+    p.add_argument("--time-limit-s", type=float, default=None,
+                   help="stop the PSO after the iteration that passes this wall time")
+    p.add_argument("--no-converged", action="store_true",
+                   help="skip timing the converged swarm")
+    args = p.parse_args()
+    args.out = out_path(args, "pso")
 
     cfg = TuneConfig()
     base = EpisodeConfig(duration_s=9.0,

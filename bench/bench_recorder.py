@@ -25,7 +25,6 @@ Timings on a shared 2-core machine are noisy.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import re
@@ -38,7 +37,7 @@ from pathlib import Path
 
 import rclpy
 import yaml
-from benchlib import ROOT, cpu_seconds
+from benchlib import ROOT, cpu_seconds, out_path, parser
 from rclpy.executors import SingleThreadedExecutor
 
 from dh_tracker_bag.core import BagReader
@@ -237,16 +236,18 @@ def run_replay(duration_s: float, tmp: Path, depth: int | None = None) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--realtime-s", type=float, default=10.0)
-    parser.add_argument("--lockstep-s", type=float, default=3.0)
-    parser.add_argument("--replay-s", type=float, default=10.0,
-                        help="player-driven 2 kHz load on every loop topic (0: skip)")
-    parser.add_argument("--depth", type=int, default=None,
-                        help="recorder subscription depth in replay mode (default: its own)")
-    parser.add_argument("--no-counter", action="store_true",
-                        help="no independent counting subscriber in real time")
-    args = parser.parse_args()
+    p = parser(__doc__.splitlines()[0], "recorder")
+    p.add_argument("--realtime-s", type=float, default=10.0,
+                   help="real-time graph episode, s (0: skip)")
+    p.add_argument("--lockstep-s", type=float, default=3.0,
+                   help="lockstep graph episode, s (0: skip)")
+    p.add_argument("--replay-s", type=float, default=10.0,
+                   help="player-driven 2 kHz load on every loop topic, s (0: skip)")
+    p.add_argument("--depth", type=int, default=None,
+                   help="recorder subscription depth in replay mode (None: its own)")
+    p.add_argument("--no-counter", action="store_true",
+                   help="no independent counting subscriber in real time")
+    args = p.parse_args()
     results = []
     with tempfile.TemporaryDirectory(prefix="dh_bench_rec_") as tmp:
         for mode, seconds in (("replay", args.replay_s), ("realtime", args.realtime_s),
@@ -273,7 +274,7 @@ def main() -> None:
                       f"expected {row['expected'] if row['expected'] is not None else '-':>7} "
                       f"counter {row['counter'] if row['counter'] is not None else '-':>7} "
                       f"lost {row['lost'] if row['lost'] is not None else '-':>5} {loss}")
-    out = ROOT / "bench/results/recorder.json"
+    out = out_path(args, "recorder")
     out.write_text(json.dumps({"machine": f"{os.cpu_count()} CPUs (shared, noisy)",
                                "runs": results}, indent=2))
     print(f"wrote {out}")

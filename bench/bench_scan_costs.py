@@ -1,11 +1,12 @@
 """Per-scan costs of the graph's pieces, one at a time, in one process (not a test).
 
-    . ./env.sh && python bench/bench_scan_costs.py
+    . ./env.sh && python bench/bench_scan_costs.py [--out FILE] [--domain 91]
 
 Times each step a scan goes through (core numerics, message building, serialisation, an
 rclpy publish with and without an in-process subscriber) with timeit, best of 5, and writes
-bench/results/graph_scan_costs.json. The inter-process hops are measured in the running
-graph by bench/bench_graph.py (the nodes' own callback timings).
+the results to --out (default: a new build/bench/graph_scan_costs_<time>.json; the
+committed figures are bench/results/graph_scan_costs.json). The inter-process hops are
+measured in the running graph by bench/bench_graph.py (the nodes' own callback timings).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
+from benchlib import out_path, parser
 from geometry_msgs.msg import Point, PointStamped
 from rclpy.serialization import deserialize_message, serialize_message
 
@@ -35,8 +37,6 @@ from dh_tracker_msgs.msg import PhotonScan
 from dh_tracker_sim.core.config import PsfConfig, ScanConfig
 from dh_tracker_sim.core.instrument import SingleScanMeasurer, measure_scan
 from dh_tracker_sim.core.physics import scan_angles_rad
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def best_us(fn, number: int = 2000) -> float:
@@ -70,6 +70,10 @@ def core_costs(n: int) -> dict[str, float]:
 
 
 def main() -> int:
+    p = parser(__doc__.split("\n\n")[0], "graph_scan_costs")
+    p.add_argument("--domain", type=int, default=int(os.environ.get("DH_BENCH_DOMAIN", "91")),
+                   help="ROS domain of the publish measurements (env DH_BENCH_DOMAIN)")
+    args = p.parse_args()
     out: dict[str, dict[str, float]] = {f"core_n{n}": core_costs(n) for n in (15, 70)}
 
     n = 15
@@ -114,7 +118,7 @@ def main() -> int:
 
     # rclpy publish: no subscriber, then one in the same process (Fast DDS delivers it
     # within the participant) and the executor's dispatch of it.
-    domain = int(os.environ.get("DH_BENCH_DOMAIN", "91"))
+    domain = args.domain
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain)
     node = rclpy.create_node("bench_scan_costs", context=context)
@@ -146,7 +150,7 @@ def main() -> int:
         print(section)
         for k, v in values.items():
             print(f"  {k:55s} {v:9.1f}" if isinstance(v, float) else f"  {k:55s} {v}")
-    path = ROOT / "bench/results/graph_scan_costs.json"
+    path = out_path(args, "graph_scan_costs")
     path.write_text(json.dumps(out, indent=1))
     print(f"wrote {path}")
     return 0

@@ -1,0 +1,51 @@
+"""The benchmarks (yours: bench_scan_costs, bench_recorder, bench_evaluator, bench_pso) have
+an argument parser: ``--help`` prints the defaults and runs nothing, and results go where
+``--out`` says or to a fresh file under build/bench/, never over the committed
+bench/results/ unless that file is named."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+BENCH = ROOT / "bench"
+OWNED = ("bench_scan_costs", "bench_recorder", "bench_evaluator", "bench_pso")
+
+
+def _results_state() -> dict[str, float]:
+    return {p.name: p.stat().st_mtime_ns for p in (BENCH / "results").iterdir()}
+
+
+@pytest.mark.parametrize("name", OWNED)
+def test_help_shows_defaults_and_runs_nothing(name):
+    if name in ("bench_scan_costs", "bench_recorder"):
+        pytest.importorskip("rclpy", reason="this benchmark imports rclpy (run via make test)")
+    before = _results_state()
+    out = subprocess.run([sys.executable, str(BENCH / f"{name}.py"), "--help"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "--out OUT" in out.stdout and "(default:" in out.stdout, out.stdout
+    assert "build/bench/" in out.stdout
+    if name == "bench_evaluator":                   # the slow per-row loop is opt-in
+        assert "--loop" in out.stdout and "minutes" in out.stdout
+    assert _results_state() == before
+
+
+def test_the_default_output_is_a_fresh_file_outside_the_committed_results(tmp_path):
+    sys.path.insert(0, str(BENCH))
+    try:
+        import benchlib
+    finally:
+        sys.path.remove(str(BENCH))
+    args = benchlib.parser("x", "evaluator").parse_args([])
+    path = benchlib.out_path(args, "evaluator")
+    assert path.parent == ROOT / "build" / "bench" and path.name.startswith("evaluator_")
+    assert (BENCH / "results") not in path.parents
+    named = benchlib.parser("x", "pso").parse_args(["--out", str(tmp_path / "a/b.json")])
+    assert benchlib.out_path(named, "pso") == tmp_path / "a/b.json"
+    assert (tmp_path / "a").is_dir()
+
