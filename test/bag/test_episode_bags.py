@@ -113,3 +113,28 @@ def test_rate_comes_from_the_scans_not_the_wall_clock(tmp_path, store):
     slow, fast = load_episodes(tmp_path / "slow"), load_episodes(tmp_path / "lockstep")
     assert slow.rate_hz == fast.rate_hz == 2000.0
     np.testing.assert_array_equal(slow.trajectories_nm, fast.trajectories_nm)
+
+
+def test_a_recording_that_joined_the_episode_late_is_loaded_with_a_warning(tmp_path):
+    """A live recording started mid-episode has the START event (latched, transient local)
+    but not the first scans: load_episodes says so, naming the bag, instead of passing the
+    partial trajectory off as the seed's episode."""
+    from dh_tracker_bag.core import BagWriter
+    from dh_tracker_tuning.episode_bags import RecordedEpisodeWarning
+
+    whole, late = tmp_path / "whole", tmp_path / "late"
+    write_episode_bag(whole, seed=5, config=library_config(1.0, DURATION_S))
+    with BagReader(whole) as reader, BagWriter(late) as writer:
+        channels = {t.topic: writer.add_topic(t.topic, t.msgtype, qos=t.qos)
+                    for t in reader.topics()}
+        start = reader.start_ns
+        for m in reader.messages():
+            late_join = m.topic != TOPICS["episode_event"]
+            if late_join and m.timestamp_ns < start + 50 * 500_000:   # the first 50 scans
+                continue
+            writer.write(channels[m.topic], m.timestamp_ns, m.data)
+    assert len(load_episodes(whole).trajectories_nm[0]) == 400
+    with pytest.warns(RecordedEpisodeWarning, match=rf"{late}: episode 0 \(seed 5\) is "
+                      r"recorded from scan 50 on"):
+        got = load_episodes(late)
+    assert got.seeds.tolist() == [5] and got.trajectories_nm.shape[1] == 350

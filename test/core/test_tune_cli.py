@@ -52,14 +52,15 @@ def test_tuning_on_episode_bags_writes_params_and_report(bags, tmp_path, capsys)
 
 
 @pytest.mark.parametrize("extra, message", [
-    (["--diffusion-um2-per-s", "2"], "diffusion_um2_per_s = 2 but the episodes have D = 1"),
-    (["--rate-hz", "1000"], "rate_hz = 1000 but the episodes were recorded at 2000 Hz"),
-    (["--executor", "dask"], "executor = 'dask' needs dask_scheduler_address"),
-    (["--bounds-G", "100", "5"], r"bounds\[0\] = \(100.0, 5.0\) is empty"),
+    (["--diffusion-um2-per-s", "2"], "--diffusion-um2-per-s 2 but the episodes have D = 1"),
+    (["--rate-hz", "1000"], "--rate-hz 1000 but the episodes were recorded at 2000 Hz"),
+    (["--executor", "dask"], "--executor 'dask' needs dask_scheduler_address"),
+    (["--bounds-G", "100", "5"], r"--bounds-G \[100, 5\] is invalid; expected finite low < high"),
     (["--duration-s", "0.5"], r"training episodes last 0.1 s \(200 scans\) but a training "
                               r"episode of 0.5 s needs 1000 scans"),
     (["--validation-episodes", "BAGS"], r"validation episodes last 0.1 s .* t_val = 0.2 s"),
-    (["--backend", "gpu"], "backend = 'gpu' is invalid"),
+    (["--backend", "gpu"], "--backend 'gpu' is invalid"),
+    (["--bounds-n-points", "3.2", "3.8"], r"--bounds-n-points \[3.2, 3.8\] holds no integer"),
 ])
 def test_bad_options_are_refused_with_a_clear_message(bags, tmp_path, capsys, extra, message):
     extra = [str(bags) if e == "BAGS" else e for e in extra]
@@ -83,3 +84,33 @@ def test_missing_episode_path_and_unknown_executor(tmp_path, capsys):
         main(["--executor", "gpu"])
     assert exit_info.value.code == 2
     assert "invalid choice: 'gpu'" in capsys.readouterr().err
+
+
+def test_resume_wall_time_modes_and_the_no_resume_hint(bags, tmp_path, capsys):
+    """wall_time_s counts every part of a resumed tuning; outputs are written with the
+    umask's mode like the PNG (mkstemp made them 0600); a checkpoint of another problem
+    names the command's --no-resume."""
+    import os
+
+    from dh_tracker_tuning.tune import WALL_TIME_FILE
+
+    out = tmp_path / "tuning"
+    argv = ["--episodes", str(bags), "--output-dir", str(out), *SMALL]
+    old = os.umask(0o022)
+    try:
+        assert main(argv) == 0
+    finally:
+        os.umask(old)
+    for name in ("tuned_params.yaml", "tuning_report.json", "tuning_history.png"):
+        assert (out / name).stat().st_mode & 0o777 == 0o644, name
+    first = json.loads((out / "tuning_report.json").read_text())["wall_time_s"]
+    # a resume of the finished run: the report counts the first run's time too
+    (out / "checkpoints" / WALL_TIME_FILE).write_text(json.dumps({"wall_time_s": 1000.0}))
+    assert main(argv) == 0
+    resumed = json.loads((out / "tuning_report.json").read_text())["wall_time_s"]
+    assert first > 0 and 1000.0 < resumed < 1000.0 + 60
+    capsys.readouterr()
+    assert main([*argv, "--swarm-size", "6"]) == 2
+    err = capsys.readouterr().err
+    assert "written for another problem" in err and "--no-resume" in err, err
+    assert "resume=False" not in err

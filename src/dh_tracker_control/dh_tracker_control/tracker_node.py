@@ -104,7 +104,8 @@ class Tracker(Node):
                                  queue_qos(int(values["scan_queue_depth"])))
         self.scans_used = 0
         self.scans_dropped = 0
-        self.get_logger().info(f"tracker ready: gains {self._config.gains.tolist()}")
+        gains = ", ".join(f"{g:.4g}" for g in self._config.gains.tolist())
+        self.get_logger().info(f"tracker ready: gains [{gains}] (k1, k2 nm/count, k3 nm/rad)")
 
     def _apply(self, config: object, values: dict[str, Any]) -> None:
         self._config = config  # type: ignore[assignment]

@@ -81,6 +81,10 @@ INSTRUMENT_PARAMS = (
 )
 
 
+#: lockstep: wall time between progress lines of a long episode, s
+PROGRESS_PERIOD_S = 10.0
+
+
 def build_config(values: dict[str, Any]) -> tuple[PsfConfig, ScanConfig, MotionConfig]:
     """Core configuration from parameter values; raises ConfigError when invalid."""
     psf = PsfConfig(peak_counts=values["peak_counts"], lobe_radius_nm=values["lobe_radius_nm"],
@@ -131,7 +135,8 @@ class Instrument(Node):
         self._truth_msg = PointStamped()
         self._clock_msg = ClockMsg()
         self._t0_ns = 0                # realtime: ROS time of scan 0 of the episode
-        self._t0_steady_ns = 0         # realtime: steady time of scan 0 of the episode
+        self._t0_steady_ns = 0         # steady time of scan 0 of the episode
+        self._progress_ns = 0          # lockstep: steady time of the last progress line
         self.scans_dropped = 0         # realtime: backlog beyond max_catch_up_scans
         self._episode = -1
         self._total_scans = 0          # scans over all episodes: the lockstep clock
@@ -188,7 +193,7 @@ class Instrument(Node):
         msg.dwell_time = self._scan.dwell_time_s
         msg.header.frame_id = self._truth_msg.header.frame_id = frame
         self._t0_ns = self.get_clock().now().nanoseconds
-        self._t0_steady_ns = self._steady.now().nanoseconds
+        self._t0_steady_ns = self._progress_ns = self._steady.now().nanoseconds
         self._running = True
         self._publish_event(EpisodeEvent.EVENT_START)
         self.get_logger().info(f"episode {self._episode} started (seed {self._seed}, "
@@ -266,6 +271,19 @@ class Instrument(Node):
         self._total_scans += 1
         if self._k >= self._n_scans:
             self._end_episode()
+        elif self._lockstep and not self._k % 1000:
+            self._log_progress()
+
+    def _log_progress(self) -> None:
+        """Lockstep: a progress line every PROGRESS_PERIOD_S of wall time in a long episode."""
+        now = self._steady.now().nanoseconds
+        if now - self._progress_ns < PROGRESS_PERIOD_S * 1e9:
+            return
+        self._progress_ns = now
+        wall_s = (now - self._t0_steady_ns) * 1e-9
+        speed = self._k * self._scan.period_s / wall_s if wall_s > 0 else 0.0
+        self.get_logger().info(f"episode {self._episode}: {self._k} of {self._n_scans} scans "
+                               f"({self._k / self._n_scans:.0%}), {speed:.2f}x real time")
 
     def _on_state(self, msg: PointStamped) -> None:
         stamp = msg.header.stamp

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import glob
 import math
+import warnings
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -43,8 +44,8 @@ from dh_tracker_sim.core.physics import brownian_trajectory_nm, scan_angles_rad,
 from .core.episode import EpisodeBatch, EpisodeConfig, n_scans, run_episodes
 from .core.recorded import RecordedEpisodes
 
-__all__ = ["TOPICS", "EpisodeBagSummary", "episode_bag_paths", "library_config",
-           "load_episodes", "write_episode_bag", "write_library"]
+__all__ = ["TOPICS", "EpisodeBagSummary", "RecordedEpisodeWarning", "episode_bag_paths",
+           "library_config", "load_episodes", "write_episode_bag", "write_library"]
 
 #: the graph's topic names (dh_tracker_common.topics, which imports rclpy), absolute
 TOPICS = {
@@ -356,6 +357,10 @@ def _read_bag(path: Path) -> list[_Episode]:
     return [episodes[i] for i in order]
 
 
+class RecordedEpisodeWarning(UserWarning):
+    """An episode bag that :func:`load_episodes` reads, but not as a whole episode."""
+
+
 def load_episodes(paths: str | Path | Iterable[str | Path], *,
                   n_scans: int | None = None) -> RecordedEpisodes:
     """Recorded episodes from bags, for the tuner and the batch evaluator.
@@ -410,6 +415,15 @@ def load_episodes(paths: str | Path | Iterable[str | Path], *,
     rate = float(np.median(rates))
     if abs(rate - round(rate)) < 1e-6 * rate:
         rate = float(round(rate))
+    for e, src in zip(episodes, sources, strict=True):
+        first_ns = e.truth[0][0]  # type: ignore[index]
+        missed = int(round((first_ns - e.start_ns) * 1e-9 * rate))
+        if missed > 0:
+            warnings.warn(f"{src}: episode {e.index} (seed {e.seed}) is recorded from scan "
+                          f"{missed} on, not from its START: the recording joined the running "
+                          "episode (its START event came as the latched copy); its "
+                          "trajectory is the recorded part, relative to the first recorded "
+                          "position", RecordedEpisodeWarning, stacklevel=2)
     for r, src in zip(rates, sources, strict=True):
         if abs(r - rate) > 0.01 * rate:
             raise BagError(Path(src.split("#")[0]), f"scan rate {r:.6g} Hz differs from the "

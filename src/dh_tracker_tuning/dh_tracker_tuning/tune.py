@@ -146,6 +146,17 @@ def _check(values: Mapping[str, Any]) -> dict[str, Any]:
         pair = list(out[name])
         if len(pair) != 2:
             raise OptionError(f"{name} = {pair!r} is invalid; expected [low, high]")
+        try:
+            low, high = (float(v) for v in pair)
+        except (TypeError, ValueError):
+            raise OptionError(f"{name} = {pair!r} is not numeric; expected [low, high]") \
+                from None
+        if not (math.isfinite(low) and math.isfinite(high) and low < high):
+            raise OptionError(f"{name} = [{low:g}, {high:g}] is invalid; expected finite "
+                              "low < high")
+        if name == "bounds_n_points" and math.ceil(low) > math.floor(high):
+            raise OptionError(f"{name} = [{low:g}, {high:g}] holds no integer; expected at "
+                              "least one number of scan points")
     if out["executor"] == "dask" and not out["dask_scheduler_address"]:
         raise OptionError("executor = 'dask' needs dask_scheduler_address (e.g. "
                           "tcp://127.0.0.1:8786)")
@@ -355,21 +366,54 @@ def write_outputs(job: TuningJob, result: Any, wall_time_s: float) -> dict[str, 
     return paths
 
 
+WALL_TIME_FILE = "wall_time.json"
+
+
+def _prior_wall_time_s(job: TuningJob) -> float:
+    """Wall time the interrupted runs this one resumes have spent (0 without a resume)."""
+    path = job.checkpoint_dir / WALL_TIME_FILE
+    if not (job.options["resume"] and job.has_checkpoints() and path.is_file()):
+        return 0.0
+    try:
+        return float(json.loads(path.read_text())["wall_time_s"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0.0
+
+
 def run(job: TuningJob, *, callback: Callable[[Any], Any] | None = None,
         stop: Callable[[], bool] | None = None) -> tuple[Any, float]:
-    """Run the tuning of ``job`` (executor from its options); (TuneResult, wall time s)."""
+    """Run the tuning of ``job`` (executor from its options); (TuneResult, wall time s).
+
+    The wall time counts every part of a tuning: the time of the runs it resumes is kept in
+    ``checkpoints/wall_time.json`` (updated after every progress report) and added."""
     from .core.algorithm1 import tune
+    from .core.checkpoint import write_atomic
     from .core.parallel import ParallelEvaluator, make_executor
 
     o = job.options
+    prior = _prior_wall_time_s(job)
     started = time.monotonic()
-    with make_executor(o["executor"], workers=o["workers"] or None,
-                       scheduler_address=o["dask_scheduler_address"] or None) as executor:
-        evaluator = ParallelEvaluator(executor, stop=stop)
-        result = tune(job.base, job.config, train=job.train, validation=job.validation,
-                      evaluator=evaluator, checkpoint_dir=job.checkpoint_dir,
-                      resume=bool(o["resume"]), callback=callback)
-    return result, time.monotonic() - started
+    wall_file = job.checkpoint_dir / WALL_TIME_FILE
+
+    def save_wall() -> float:
+        total = prior + time.monotonic() - started
+        write_atomic(wall_file, json.dumps({"wall_time_s": total}))
+        return total
+
+    def on_progress(p: Any) -> Any:
+        save_wall()
+        return callback(p) if callback is not None else None
+
+    try:
+        with make_executor(o["executor"], workers=o["workers"] or None,
+                           scheduler_address=o["dask_scheduler_address"] or None) as executor:
+            evaluator = ParallelEvaluator(executor, stop=stop)
+            result = tune(job.base, job.config, train=job.train, validation=job.validation,
+                          evaluator=evaluator, checkpoint_dir=job.checkpoint_dir,
+                          resume=bool(o["resume"]), callback=on_progress)
+    finally:
+        total = save_wall()
+    return result, total
 
 
 # --------------------------------------------------------------------------- command
@@ -394,6 +438,16 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def for_command(message: str) -> str:
+    """A message about an option, in the command's words: ``bounds_G = ...`` ->
+    ``--bounds-G ...``, ``pass resume=False`` -> ``pass --no-resume``."""
+    message = message.replace("pass resume=False", "pass --no-resume")
+    name, sep, rest = message.partition(" = ")
+    if sep and name in _BY_NAME:
+        return f"--{name.replace('_', '-')} {rest}"
+    return message
+
+
 def main(argv: list[str] | None = None) -> int:
     """The ``tune`` command; returns the exit code (2: bad options, 130: interrupted)."""
     args = vars(_parser().parse_args(argv))
@@ -405,7 +459,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         job = prepare(args)
     except (OptionError, ConfigError) as error:
-        print(f"tune: {error}", file=sys.stderr)
+        print(f"tune: {for_command(str(error))}", file=sys.stderr)
         return 2
     if job.has_checkpoints() and job.options["resume"]:
         print(f"tune: resuming from {job.checkpoint_dir}", file=sys.stderr)
@@ -441,7 +495,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ValueError) as error:
         if bar is not None:
             bar.close()
-        print(f"tune: {error}", file=sys.stderr)
+        print(f"tune: {for_command(str(error))}", file=sys.stderr)
         return 2
     if bar is not None:
         bar.close()

@@ -119,7 +119,8 @@ class Tuner(Node):
             else:            # shutting down (Ctrl-C): rosout is gone, say it on stderr
                 print(f"[tuner] {text}", file=sys.stderr, flush=True)
         except Exception as error:  # the node reports it and exits non-zero
-            self.get_logger().error(f"tuning failed: {type(error).__name__}: {error}")
+            text = str(error).replace("pass resume=False", "set the parameter resume to false")
+            self.get_logger().error(f"tuning failed: {type(error).__name__}: {text}")
             self.exit_code = 1
         finally:
             self.finished = True
