@@ -5,6 +5,7 @@ traceback, also mid-episode and mid-tuning."""
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import time
@@ -222,3 +223,43 @@ def test_the_graph_command_checks_params_files_before_starting(graph, tmp_path, 
         lines = (out.stdout + out.stderr).splitlines()
         assert out.returncode == 2 and len(lines) == 1 and expected in lines[0], lines
         assert time.monotonic() - started < 20          # no node was started
+
+
+def _child(parent_pid: int, needle: str, timeout_s: float = 60.0) -> int:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for pid in filter(str.isdigit, os.listdir("/proc")):
+            try:
+                stat = open(f"/proc/{pid}/stat").read()
+                cmd = open(f"/proc/{pid}/cmdline").read()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == parent_pid and needle in cmd:
+                return int(pid)
+        time.sleep(0.05)
+    raise AssertionError(f"no child {needle} of {parent_pid}")
+
+
+def test_the_graph_names_a_killed_node_and_its_signal(graph, tmp_path):
+    proc = subprocess.Popen([str(_exe("dh_tracker_bringup", "graph")), "--duration-s", "1000",
+                             "--timeout-s", "120"], env=graph.env, cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        tracker = _child(proc.pid, "dh_tracker_control/tracker")
+        time.sleep(3.0)
+        os.kill(tracker, signal.SIGKILL)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1, err[-2000:]
+    assert "graph: node 'tracker' exited unexpectedly with SIGKILL (signal 9)" in err, err
+    assert "Traceback" not in err, err
+
+
+def test_graph_help_shows_defaults_and_what_zero_episodes_means(graph):
+    out = _run([str(_exe("dh_tracker_bringup", "graph")), "--help"], graph.env, ROOT)
+    assert out.returncode == 0
+    text = " ".join(out.stdout.split())
+    assert "(default: lockstep)" in text and "(default: separate)" in text
+    assert "0: run episodes forever, until Ctrl-C" in text
