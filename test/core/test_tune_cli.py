@@ -114,3 +114,26 @@ def test_resume_wall_time_modes_and_the_no_resume_hint(bags, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "written for another problem" in err and "--no-resume" in err, err
     assert "resume=False" not in err
+
+
+def test_settings_from_the_tuner_params_file_checked_first(bags, tmp_path, capsys):
+    """tune reads the tuner node's params file (config/tuner.yaml): a misspelled name or a
+    YAML error is one line naming the file and line, before anything runs."""
+    good = tmp_path / "tuner.yaml"
+    good.write_text(yaml.safe_dump({"tuner": {"ros__parameters": {
+        "episodes": [str(bags)], "output_dir": str(tmp_path / "out"), "swarm_size": 3}}}))
+    from dh_tracker_tuning.tune import _parser, params_file_settings
+    settings = params_file_settings([str(good)])
+    assert settings["swarm_size"] == 3
+    parser = _parser()
+    parser.set_defaults(**settings)
+    assert parser.parse_args(["--swarm-size", "5"]).swarm_size == 5   # the command line wins
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("tuner:\n  ros__parameters:\n    swarm_sise: 8\n")
+    assert main(["--params-file", str(bad), *SMALL]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and f"'swarm_sise' ({bad}:3); did you mean swarm_size?" in err[0]
+    bad.write_text("tuner:\n  ros__parameters:\n    swarm_size: [8\n")
+    assert main(["--params-file", str(bad), *SMALL]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"tune: invalid params file: {bad}:4"), err

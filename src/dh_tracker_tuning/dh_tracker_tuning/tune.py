@@ -435,7 +435,37 @@ def _parser() -> argparse.ArgumentParser:
             parser.add_argument(flag, dest=o.name, type=type(o.default), default=o.default,
                                 choices=o.choices or None, help=text)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--params-file", action="append", default=[], metavar="FILE",
+                        help="read the settings from the tuner: section of this ROS params "
+                             "file (config/tuner.yaml, the tuner node's); options given here "
+                             "override it (repeatable, later files win)")
     return parser
+
+
+def params_file_settings(files: Sequence[str]) -> dict[str, Any]:
+    """The ``tuner:`` section of these params files (later files win), checked: the file
+    must parse and every name must be an option.
+
+    Raises:
+        OptionError: one line naming the file and line (a YAML error, or an unknown name
+            with the closest option).
+    """
+    from dh_tracker_common.core.params_files import (
+        ParamsFileError,
+        check_params_files,
+        own_overrides,
+        unknown_overrides_message,
+    )
+
+    try:
+        parsed = check_params_files(files)
+    except ParamsFileError as error:
+        raise OptionError(f"invalid params file: {error}") from None
+    given = own_overrides(parsed, [], "/tuner")
+    message = unknown_overrides_message("tune (the tuner: section)", given, _BY_NAME)
+    if message:
+        raise OptionError(message)
+    return {name: o.value for name, o in given.items()}
 
 
 def for_command(message: str) -> str:
@@ -450,8 +480,17 @@ def for_command(message: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """The ``tune`` command; returns the exit code (2: bad options, 130: interrupted)."""
-    args = vars(_parser().parse_args(argv))
+    parser = _parser()
+    files = parser.parse_known_args(argv)[0].params_file
+    if files:
+        try:
+            parser.set_defaults(**params_file_settings(files))
+        except OptionError as error:
+            print(f"tune: {error}", file=sys.stderr)
+            return 2
+    args = vars(parser.parse_args(argv))
     quiet = args.pop("quiet")
+    args.pop("params_file")
     from dh_tracker_common.core.validation import ConfigError
 
     from .core.parallel import TuningInterruptedError
