@@ -399,6 +399,30 @@ def run_nodes(nodes: Sequence[tuple[Callable[[], Node], Callable[[Node], bool] |
         print(f"invalid parameters: {error}", file=sys.stderr, flush=True)
         raise SystemExit(2) from None
     finally:
+        wait_for_acks(created)
         for node in reversed(created):
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+#: a stopping node waits at most this long for its reliable subscribers' acknowledgements, s
+ACK_TIMEOUT_S = 2.0
+
+
+def wait_for_acks(nodes: Sequence[Node], timeout_s: float = ACK_TIMEOUT_S) -> bool:
+    """Wait until every reliable subscriber has acknowledged what ``nodes`` published (at
+    most ``timeout_s`` in all): messages a subscriber has not received when the process
+    exits are lost (a busy recorder lost the last commands of a stopped tracker). True if
+    everything was acknowledged."""
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + timeout_s
+    done = True
+    for node in nodes:
+        for pub in list(node.publishers):
+            left = max(0.0, deadline - time.monotonic())
+            try:
+                done = pub.wait_for_all_acked(Duration(seconds=left)) and done
+            except Exception:   # a context already shut down: nothing to wait for
+                return False
+    return done

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 from geometry_msgs.msg import PointStamped
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_srvs.srv import Trigger
@@ -83,6 +84,8 @@ INSTRUMENT_PARAMS = (
 
 #: lockstep: wall time between progress lines of a long episode, s
 PROGRESS_PERIOD_S = 10.0
+#: after the last episode: wait at most this long for subscribers to acknowledge, s
+ACK_TIMEOUT_S = 5.0
 
 
 def build_config(values: dict[str, Any]) -> tuple[PsfConfig, ScanConfig, MotionConfig]:
@@ -357,8 +360,19 @@ class Instrument(Node):
         return bool(self._values["shutdown_when_done"])
 
     def drained(self) -> bool:
-        """True 0.3 s after the last episode ended, so subscribers got its last messages."""
-        return (self._steady.now() - self._sent_at).nanoseconds > 300_000_000
+        """True once every reliable subscriber has acknowledged the last episode's messages
+        (at least 0.3 s after its last scan, at most ACK_TIMEOUT_S): what a subscriber has
+        not taken when this process exits is lost (a busy recorder lost the last /clock
+        samples: /clock is a plain type, which Fast DDS delivers by data sharing from the
+        writer's own memory)."""
+        waited_ns = (self._steady.now() - self._sent_at).nanoseconds
+        if waited_ns < 300_000_000:
+            return False
+        if waited_ns > ACK_TIMEOUT_S * 1e9:
+            return True
+        now = Duration(seconds=0)
+        return all(p.wait_for_all_acked(now) for p in (
+            self._scan_pub, self._truth_pub, self._event_pub, self._clock_pub) if p is not None)
 
 
 def finished(node: Instrument) -> bool:
