@@ -263,3 +263,23 @@ def test_graph_help_shows_defaults_and_what_zero_episodes_means(graph):
     text = " ".join(out.stdout.split())
     assert "(default: lockstep)" in text and "(default: separate)" in text
     assert "0: run episodes forever, until Ctrl-C" in text
+
+
+@pytest.mark.parametrize("layout", ["separate", "single"])
+def test_ctrl_c_on_the_graph_command_stops_every_node_cleanly(graph, tmp_path, layout):
+    proc = subprocess.Popen([str(_exe("dh_tracker_bringup", "graph")), "--layout", layout,
+                             "--duration-s", "1000", "--timeout-s", "120"], env=graph.env,
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    try:
+        _child(proc.pid, "instrument" if layout == "separate" else "container")
+        time.sleep(4.0)                                   # mid-episode
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out[-3000:]
+    assert "graph: interrupted, stopping the nodes" in out
+    for bad in ("Traceback", "[FATAL]", "Exception in", "exited unexpectedly"):
+        assert bad not in out, out[-3000:]

@@ -1,10 +1,15 @@
-"""Declare a node's parameters once, from a table, and validate every change.
+"""Declare a node's parameters once, from a table, and validate every change; run nodes.
 
 Each node lists its parameters as :class:`Param` rows (name with unit, default,
 description, range). :func:`declare` declares them with a ``ParameterDescriptor`` carrying
-the description and range, and returns their values; :func:`validate_changes` installs a
-set-parameters callback that rebuilds the node's core configuration with the proposed
-values and refuses the change with the configuration's error message if it is invalid.
+the description and range, refuses overrides in the node's own params-file section that it
+does not declare (with the closest name), and returns their values;
+:func:`validate_changes` installs a set-parameters callback that rebuilds the node's core
+configuration with the proposed values and refuses the change with the configuration's
+error message if it is invalid. :func:`run_node` / :func:`run_nodes` are every node
+process's main loop: params files checked before rclpy reads them, the loopback DDS
+profile, SIGINT/SIGTERM as a flag (a clean exit, status 0), acknowledgements awaited before
+the process exits.
 """
 
 from __future__ import annotations
@@ -361,9 +366,11 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
 def run_nodes(nodes: Sequence[tuple[Callable[[], Node], Callable[[Node], bool] | None]],
               args: list[str] | None = None) -> None:
     """Several nodes in one process on one executor (a container): init, spin until
-    shutdown or until every node that has a ``finished`` predicate is finished, clean up.
+    SIGINT/SIGTERM or until every node that has a ``finished`` predicate is finished, let
+    reliable subscribers acknowledge what the nodes published, clean up (exit status 0).
     Each node keeps its own name and reads its own section of the params files.
-    Invalid parameters end the process with exit code 2 and a message naming them."""
+    A params file that does not parse, an override a node does not declare, and invalid
+    parameters end the process with exit code 2 and one line naming them."""
     import sys
 
     import rclpy
