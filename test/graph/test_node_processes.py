@@ -283,3 +283,30 @@ def test_ctrl_c_on_the_graph_command_stops_every_node_cleanly(graph, tmp_path, l
     assert "graph: interrupted, stopping the nodes" in out
     for bad in ("Traceback", "[FATAL]", "Exception in", "exited unexpectedly"):
         assert bad not in out, out[-3000:]
+
+
+def test_a_context_shut_down_during_spin_once_ends_the_loop_without_a_traceback():
+    """params.spin_once_or_stop: a callback that fails because the context was shut down
+    under it (`failed to create timer: the given context is not valid`) ends the spin loop;
+    the same error with the context still up is a real error and propagates."""
+    import rclpy
+
+    from dh_tracker_common.params import spin_once_or_stop
+
+    class ShutDownUnderCallback:
+        def spin_once(self, timeout_sec):
+            rclpy.shutdown()
+            raise RuntimeError("failed to create timer: the given context is not valid")
+
+    class Broken:
+        def spin_once(self, timeout_sec):
+            raise RuntimeError("a real bug")
+
+    rclpy.init()
+    assert spin_once_or_stop(ShutDownUnderCallback(), 0.01) is False
+    rclpy.init()
+    try:
+        with pytest.raises(RuntimeError, match="a real bug"):
+            spin_once_or_stop(Broken(), 0.01)
+    finally:
+        rclpy.try_shutdown()
