@@ -310,3 +310,17 @@ def test_a_context_shut_down_during_spin_once_ends_the_loop_without_a_traceback(
             spin_once_or_stop(Broken(), 0.01)
     finally:
         rclpy.try_shutdown()
+
+
+def test_a_long_lockstep_episode_logs_its_progress(graph, tmp_path):
+    often = tmp_path / "often.yaml"
+    often.write_text("instrument:\n  ros__parameters:\n    progress_period_s: 0.5\n")
+    out = _run([str(_exe("dh_tracker_bringup", "graph")), "--layout", "single",
+                "--duration-s", "3", "--params-file", str(often), "--timeout-s", "120"],
+               graph.env, tmp_path, timeout=150)
+    assert out.returncode == 0, out.stderr[-3000:]
+    import re
+    lines = re.findall(r"episode 0: (\d+) of 6000 scans \((\d+)%\), ([\d.]+)x real time",
+                       out.stdout + out.stderr)
+    assert lines, (out.stdout + out.stderr)[-3000:]
+    assert all(0 < int(k) < 6000 for k, _, _ in lines)

@@ -76,14 +76,15 @@ INSTRUMENT_PARAMS = (
           "lockstep: re-publish the pending scan if no stage state answers within this time, s",
           1e-3, 60.0),
     Param("frame_id", "stage", "frame of the scan centre and the ground truth"),
+    Param("progress_period_s", 10.0,
+          "lockstep: log the episode's progress this often (wall time), s (0: never)",
+          0.0, 86400.0),
     Param("max_catch_up_scans", 20,
           "realtime: scans a late timer measures at once; a larger backlog is dropped",
           1, 100_000),
 )
 
 
-#: lockstep: wall time between progress lines of a long episode, s
-PROGRESS_PERIOD_S = 10.0
 #: after the last episode: wait at most this long for subscribers to acknowledge, s
 ACK_TIMEOUT_S = 5.0
 
@@ -274,13 +275,14 @@ class Instrument(Node):
         self._total_scans += 1
         if self._k >= self._n_scans:
             self._end_episode()
-        elif self._lockstep and not self._k % 1000:
+        elif self._lockstep and not self._k % 200:
             self._log_progress()
 
     def _log_progress(self) -> None:
-        """Lockstep: a progress line every PROGRESS_PERIOD_S of wall time in a long episode."""
+        """Lockstep: a progress line every progress_period_s of wall time in a long episode."""
+        period = float(self._values["progress_period_s"])
         now = self._steady.now().nanoseconds
-        if now - self._progress_ns < PROGRESS_PERIOD_S * 1e9:
+        if not period or now - self._progress_ns < period * 1e9:
             return
         self._progress_ns = now
         wall_s = (now - self._t0_steady_ns) * 1e-9
