@@ -64,9 +64,9 @@ def _fail(path: str, node: Any, problem: str) -> ParamsFileError:
 
 
 def _scalar(path: str, node: Any) -> Any:
-    import yaml
+    from yaml.constructor import SafeConstructor
 
-    return yaml.safe_load(yaml.serialize(node))
+    return SafeConstructor().construct_object(node, deep=True)
 
 
 def _value(path: str, name: str, node: Any) -> Any:
@@ -123,7 +123,7 @@ def _sections(path: str, prefix: str, node: Any, out: dict[str, dict[str, Overri
             continue
         name = str(key.value).strip("/")
         if not isinstance(value, yaml.MappingNode):
-            raise _fail(path, value, f"node {prefix or '/'}{name} has no '{PARAMS_KEY}:' "
+            raise _fail(path, value, f"node {prefix}/{name} has no '{PARAMS_KEY}:' "
                                      "section")
         _sections(path, f"{prefix}/{name}", value, out)
 
