@@ -35,12 +35,12 @@ instrument:
 ns:
   tracker:
     ros__parameters:
-      gains: [1.0, 2]
+      gains: [1.0, 2.0]
 """))
     assert set(f.sections) == {"/**", "/instrument", "/ns/tracker"}
     assert f.sections["/instrument"]["qos.depth"].value == 5
     assert f.sections["/instrument"]["n_points"].where.endswith("p.yaml:7")
-    assert f.sections["/ns/tracker"]["gains"].value == [1.0, 2]
+    assert f.sections["/ns/tracker"]["gains"].value == [1.0, 2.0]
     own = own_overrides([f], [], "/instrument")
     assert set(own) == {"n_points", "qos.depth"}          # not the /** entries
     assert set(own_overrides([f], [], "/ns/tracker")) == {"gains"}
@@ -52,6 +52,8 @@ ns:
     ("a:\n  x: 1\n", ":2:6:", "node /a/x has no 'ros__parameters:' section"),
     ("ros__parameters:\n  x: 1\n", ":1:1:", "must be under a node name"),
     ("a:\n  ros__parameters:\n    x: [1, b]\n", ":3:8:", "the list mixes int, str"),
+    ("a:\n  ros__parameters:\n    x: [1.0, 2]\n", ":3:8:", "mixes float, int; expected one "
+     "type (write 2.0"),
     ("a:\n  ros__parameters:\n    x:\n", ":3:", "parameter x has no value"),
     ("- 1\n- 2\n", ":1:1:", "expected a mapping of node names"),
     ("", "", "the params file is empty"),

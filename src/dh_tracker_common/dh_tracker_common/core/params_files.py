@@ -80,10 +80,11 @@ def _value(path: str, name: str, node: Any) -> Any:
                                         "values (bool, int, float or string)")
             items.append(_scalar(path, item))
         kinds = {type(v) for v in items}
-        if len(kinds) > 1 and kinds != {int, float}:
+        if len(kinds) > 1:       # rcl refuses [1.0, 2] too: "Sequence should be of same type"
+            hint = " (write 2.0, not 2, in a list of floats)" if kinds == {int, float} else ""
             raise _fail(path, node, f"parameter {name}: the list mixes "
                                     f"{', '.join(sorted(k.__name__ for k in kinds))}; "
-                                    "expected one type")
+                                    f"expected one type{hint}")
         if None in items:
             raise _fail(path, node, f"parameter {name}: a list item is empty")
         return items
