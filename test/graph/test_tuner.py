@@ -79,8 +79,11 @@ def _tune(out, *extra, env):
     args = [str(BIN / "tune"), "--output-dir", str(out), "--workers", "2", "--quiet"]
     for k, v in SMALL.items():
         args += [f"--{k.replace('_', '-')}", str(v)]
+    # SIGINT back to its default: a test run started in the background (`make test &`, a
+    # nohup'd script) inherits SIGINT ignored, and Python then installs no Ctrl-C handler
     return subprocess.Popen(args + [*extra, "--max-iter", "6"], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def test_tune_command_survives_ctrl_c_and_resumes_identically(graph, tmp_path):
