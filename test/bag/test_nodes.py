@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 import pytest
-from bag_helpers import BRINGUP_BIN
+from bag_helpers import BAG_BIN, BRINGUP_BIN
 
 from dh_tracker_bag.core import BagReader, recover
 from dh_tracker_tuning.core.recorded import RecordedEpisodes
@@ -53,6 +53,58 @@ def test_graph_record_keeps_every_message_and_splits_episodes(graph_harness, tmp
     # episode 1 starts wherever the stage was: relative to its first scan centre it is
     # the seed's own Brownian motion (to the nm <-> m rounding on the wire)
     np.testing.assert_allclose(episodes.trajectories_nm, want.trajectories_nm, atol=1e-6)
+
+
+def _find_child(parent_pid: int, needle: str, timeout_s: float = 60.0) -> int:
+    """The pid of a child process of ``parent_pid`` whose command line contains ``needle``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for pid in filter(str.isdigit, os.listdir("/proc")):
+            try:
+                stat = open(f"/proc/{pid}/stat").read()
+                cmd = open(f"/proc/{pid}/cmdline").read()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == parent_pid and needle in cmd:
+                return int(pid)
+        time.sleep(0.02)
+    raise AssertionError(f"no child {needle} of {parent_pid}")
+
+
+def test_graph_record_keeps_every_message_from_a_stalled_recorder(graph_harness, tmp_path):
+    """The former flaky `/clock 997 >= 1000`: a recorder descheduled for a few ms on a busy
+    machine lost /clock samples, whose writer kept only 10 (the loop topics keep 1000) and had
+    overwritten them before the reliable repair. Here the recorder is stopped for 60 ms every
+    110 ms (SIGSTOP/SIGCONT) all through the episode: every topic must still be complete."""
+    g = graph_harness
+    bag = tmp_path / "stalled"
+    proc = subprocess.Popen([str(BRINGUP_BIN / "graph"), "--duration-s", "1", "--seed", "3",
+                             "--record", str(bag), "--timeout-s", "150"], env=g.env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        rec = _find_child(proc.pid, "recorder")
+        stalls = 0
+        while proc.poll() is None:
+            try:
+                os.kill(rec, signal.SIGSTOP)
+                time.sleep(0.06)
+                os.kill(rec, signal.SIGCONT)
+            except ProcessLookupError:
+                break
+            stalls += 1
+            time.sleep(0.05)
+        _, err = proc.communicate(timeout=200)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err[-3000:]
+    assert stalls >= 5, stalls
+    with BagReader(bag) as reader:
+        counts = {t.topic: t.count for t in reader.topics()}
+    for topic in ("/clock", "/photon_scan", "/particle/ground_truth", "/stage/command",
+                  "/tracker/estimate"):
+        assert counts[topic] >= 2000, counts
+    assert counts["/stage/state"] >= 2001, counts
 
 
 def test_sigkill_recorder_then_recover_reads_up_to_the_last_chunk(graph_harness, tmp_path):
@@ -168,3 +220,37 @@ def test_episode_bag_topics_and_qos_are_the_graphs():
         mine, graph = episode_bags._QOS[key], to_bag_qos(profile)
         assert (mine.history, mine.depth, mine.reliability, mine.durability) == \
             (graph.history, graph.depth, graph.reliability, graph.durability), key
+
+
+def test_record_a_replay_misses_none_of_the_first_messages(graph_harness, tmp_path):
+    """`record -o copy` first, then `play SRC --wait-for-subscribers 1`: the player starts
+    only once the recorder has subscribed every played topic. Without the wait the copy
+    missed each topic's first messages (those published before the recorder discovered the
+    player's new publishers: 210-240 per loop topic at rate 2 here, 22-27 at rate 0.5 in the
+    issue)."""
+    from dh_tracker_bag.core import BagReader as Reader
+    from dh_tracker_tuning.episode_bags import library_config, write_episode_bag
+
+    g = graph_harness
+    src, copy = tmp_path / "src", tmp_path / "copy"
+    write_episode_bag(src, seed=7, config=library_config(1.0, 0.5))
+    bag_bin = BAG_BIN
+    rec = subprocess.Popen([str(bag_bin / "record"), "-o", str(copy)], env=g.env,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        play = subprocess.run([str(bag_bin / "play"), str(src), "--rate", "2",
+                               "--wait-for-subscribers", "1", "--qos-depth", "10000"],
+                              env=g.env, capture_output=True, text=True, timeout=120)
+        assert play.returncode == 0, play.stderr[-2000:]
+    finally:
+        rec.send_signal(signal.SIGINT)
+        _, err = rec.communicate(timeout=30)
+    assert rec.returncode == 0, err[-2000:]
+    with Reader(src) as a, Reader(copy) as b:
+        # every message of an episode bag starts with a Header: compare stamps, in order
+        # (the transport may pad the CDR bytes at the end)
+        want = {t.topic: [m.data[4:12] for m in a.messages([t.topic])] for t in a.topics()}
+        got = {t.topic: [m.data[4:12] for m in b.messages([t.topic])] for t in b.topics()}
+    assert set(got) == set(want)
+    for topic, msgs in want.items():
+        assert got[topic] == msgs, (topic, len(got[topic]), len(msgs))

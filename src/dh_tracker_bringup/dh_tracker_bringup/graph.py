@@ -33,6 +33,7 @@ from .graph_description import (
     RECORDER,
     NodeSpec,
     ProcessSpec,
+    check_graph_params,
     params_files,
     processes,
 )
@@ -112,14 +113,21 @@ def stop_processes(procs: Iterable[subprocess.Popen], timeout_s: float = 5.0) ->
 
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--clock-mode", choices=CLOCK_MODES, default="lockstep")
+    parser = argparse.ArgumentParser(
+        prog="graph", description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        epilog="Options without a default here take the params files' values "
+               "(config/graph.yaml: a 10 s episode, 1 episode, seed 0, D = 1 um^2/s).")
+    parser.add_argument("--clock-mode", choices=CLOCK_MODES, default="lockstep",
+                        help="lockstep: deterministic, as fast as the machine allows; "
+                             "realtime: 2 kHz timers, as hardware")
     parser.add_argument("--layout", choices=tuple(LAYOUTS), default=DEFAULT_LAYOUT,
-                        help="which nodes share a process (default: one process per node)")
+                        help="which nodes share a process (separate: one process per node)")
     parser.add_argument("--params-file", action="append", default=[],
                         help="extra params file, loaded after the defaults (repeatable)")
     parser.add_argument("--duration-s", type=float, help="episode length, s")
-    parser.add_argument("--episodes", type=int, help="number of episodes")
+    parser.add_argument("--episodes", type=int,
+                        help="number of episodes (0: run episodes forever, until Ctrl-C)")
     parser.add_argument("--seed", type=int, help="seed of the first episode")
     parser.add_argument("--diffusion-um2-per-s", type=float, help="D, um^2/s")
     parser.add_argument("--no-sim-hardware", action="store_true",
@@ -132,6 +140,16 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
+def exit_description(code: int) -> str:
+    """``code 1`` or ``SIGKILL (signal 9)`` for a Popen return code."""
+    if code < 0:
+        try:
+            return f"{signal.Signals(-code).name} (signal {-code})"
+        except ValueError:
+            return f"signal {-code}"
+    return f"code {code}"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the graph; returns the process exit code."""
     args = _parse(argv)
@@ -140,6 +158,12 @@ def main(argv: list[str] | None = None) -> int:
         if not os.path.isfile(f):
             print(f"graph: params file {f} does not exist", file=sys.stderr)
             return 2
+    specs = [n for p in processes(args.layout, sim_hardware=not args.no_sim_hardware)
+             for n in p.nodes] + ([RECORDER] if args.record else [])
+    problem = check_graph_params(files, specs)
+    if problem:
+        print(f"graph: {problem}", file=sys.stderr)
+        return 2
     instrument = {k: v for k, v in (("episode_duration_s", args.duration_s),
                                     ("episodes", args.episodes), ("seed", args.seed),
                                     ("diffusion_um2_per_s", args.diffusion_um2_per_s))
@@ -171,6 +195,9 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
 
     from dh_tracker_common import topics
+    from dh_tracker_common.dds import use_loopback_profile
+
+    use_loopback_profile()          # this process and the nodes it starts: loopback only
     from dh_tracker_msgs.msg import EpisodeResult
 
     rclpy.init(args=None)
@@ -212,8 +239,8 @@ def main(argv: list[str] | None = None) -> int:
             failed = {n: c for n, c in exited.items()}
             if failed:
                 for name, rc in failed.items():
-                    print(f"graph: node '{name}' exited unexpectedly with code {rc}",
-                          file=sys.stderr)
+                    print(f"graph: node '{name}' exited unexpectedly with "
+                          f"{exit_description(rc)}", file=sys.stderr)
                 code = 1
                 break
             if args.timeout_s and time.monotonic() - started > args.timeout_s:

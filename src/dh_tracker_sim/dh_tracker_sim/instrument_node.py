@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 from geometry_msgs.msg import PointStamped
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_srvs.srv import Trigger
@@ -75,10 +76,17 @@ INSTRUMENT_PARAMS = (
           "lockstep: re-publish the pending scan if no stage state answers within this time, s",
           1e-3, 60.0),
     Param("frame_id", "stage", "frame of the scan centre and the ground truth"),
+    Param("progress_period_s", 10.0,
+          "lockstep: log the episode's progress this often (wall time), s (0: never)",
+          0.0, 86400.0),
     Param("max_catch_up_scans", 20,
           "realtime: scans a late timer measures at once; a larger backlog is dropped",
           1, 100_000),
 )
+
+
+#: after the last episode: wait at most this long for subscribers to acknowledge, s
+ACK_TIMEOUT_S = 5.0
 
 
 def build_config(values: dict[str, Any]) -> tuple[PsfConfig, ScanConfig, MotionConfig]:
@@ -111,7 +119,11 @@ class Instrument(Node):
         self._truth_pub = self.create_publisher(PointStamped, topics.GROUND_TRUTH, topics.LOOP_QOS)
         self._event_pub = self.create_publisher(EpisodeEvent, topics.EPISODE_EVENT,
                                                 topics.EVENTS_QOS)
-        self._clock_pub = self.create_publisher(ClockMsg, "/clock", 10) if self._lockstep else None
+        # /clock keeps LOOP_QOS's 1000 samples like every loop topic: with the usual depth
+        # 10, a recorder that falls 5 ms behind (a busy machine) lost /clock samples the
+        # writer had already overwritten (test_graph_record_keeps_every_message...).
+        self._clock_pub = self.create_publisher(ClockMsg, "/clock", topics.LOOP_QOS) \
+            if self._lockstep else None
         self._timing = timing = CallbackTiming.from_env(self.get_name())
         self._send_scan = timing.wrap("publish photon_scan", self._scan_pub.publish)
         self._send_truth = timing.wrap("publish ground_truth", self._truth_pub.publish)
@@ -127,7 +139,8 @@ class Instrument(Node):
         self._truth_msg = PointStamped()
         self._clock_msg = ClockMsg()
         self._t0_ns = 0                # realtime: ROS time of scan 0 of the episode
-        self._t0_steady_ns = 0         # realtime: steady time of scan 0 of the episode
+        self._t0_steady_ns = 0         # steady time of scan 0 of the episode
+        self._progress_ns = 0          # lockstep: steady time of the last progress line
         self.scans_dropped = 0         # realtime: backlog beyond max_catch_up_scans
         self._episode = -1
         self._total_scans = 0          # scans over all episodes: the lockstep clock
@@ -184,7 +197,7 @@ class Instrument(Node):
         msg.dwell_time = self._scan.dwell_time_s
         msg.header.frame_id = self._truth_msg.header.frame_id = frame
         self._t0_ns = self.get_clock().now().nanoseconds
-        self._t0_steady_ns = self._steady.now().nanoseconds
+        self._t0_steady_ns = self._progress_ns = self._steady.now().nanoseconds
         self._running = True
         self._publish_event(EpisodeEvent.EVENT_START)
         self.get_logger().info(f"episode {self._episode} started (seed {self._seed}, "
@@ -262,6 +275,20 @@ class Instrument(Node):
         self._total_scans += 1
         if self._k >= self._n_scans:
             self._end_episode()
+        elif self._lockstep and not self._k % 200:
+            self._log_progress()
+
+    def _log_progress(self) -> None:
+        """Lockstep: a progress line every progress_period_s of wall time in a long episode."""
+        period = float(self._values["progress_period_s"])
+        now = self._steady.now().nanoseconds
+        if not period or now - self._progress_ns < period * 1e9:
+            return
+        self._progress_ns = now
+        wall_s = (now - self._t0_steady_ns) * 1e-9
+        speed = self._k * self._scan.period_s / wall_s if wall_s > 0 else 0.0
+        self.get_logger().info(f"episode {self._episode}: {self._k} of {self._n_scans} scans "
+                               f"({self._k / self._n_scans:.0%}), {speed:.2f}x real time")
 
     def _on_state(self, msg: PointStamped) -> None:
         stamp = msg.header.stamp
@@ -335,8 +362,19 @@ class Instrument(Node):
         return bool(self._values["shutdown_when_done"])
 
     def drained(self) -> bool:
-        """True 0.3 s after the last episode ended, so subscribers got its last messages."""
-        return (self._steady.now() - self._sent_at).nanoseconds > 300_000_000
+        """True once every reliable subscriber has acknowledged the last episode's messages
+        (at least 0.3 s after its last scan, at most ACK_TIMEOUT_S): what a subscriber has
+        not taken when this process exits is lost (a busy recorder lost the last /clock
+        samples: /clock is a plain type, which Fast DDS delivers by data sharing from the
+        writer's own memory)."""
+        waited_ns = (self._steady.now() - self._sent_at).nanoseconds
+        if waited_ns < 300_000_000:
+            return False
+        if waited_ns > ACK_TIMEOUT_S * 1e9:
+            return True
+        now = Duration(seconds=0)
+        return all(p.wait_for_all_acked(now) for p in (
+            self._scan_pub, self._truth_pub, self._event_pub, self._clock_pub) if p is not None)
 
 
 def finished(node: Instrument) -> bool:
