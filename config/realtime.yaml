@@ -12,3 +12,12 @@ stage:
 tracker:
   ros__parameters:
     scan_queue_depth: 1
+    # the loop's delay is about one scan in the `separate` layout on 2 cores
+    # (docs/performance.md): the delay-compensated command keeps the correction rate of
+    # the undelayed loop (lockstep keeps eq. 8, the reference runner's law)
+    delay_compensation: true
+# In real time the supervisor regenerates the ground truth from the episode's seed: the
+# instrument then skips a 2 kHz publish nobody else needs (a recorder still gets it).
+supervisor:
+  ros__parameters:
+    truth_from_seed: true

@@ -34,7 +34,9 @@ from .graph_description import (
     NodeSpec,
     ProcessSpec,
     params_files,
+    process_env,
     processes,
+    realtime_priority,
 )
 
 __all__ = ["GraphProcess", "main", "node_command", "process_command", "stop_processes"]
@@ -84,8 +86,9 @@ class GraphProcess:
 
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
 
-    def start(self, name: str, cmd: list[str]) -> None:
-        self.procs[name] = subprocess.Popen(cmd, start_new_session=True)
+    def start(self, name: str, cmd: list[str], env: dict[str, str] | None = None) -> None:
+        self.procs[name] = subprocess.Popen(cmd, start_new_session=True,
+                                            env=dict(os.environ, **env) if env else None)
 
     def exited(self) -> dict[str, int]:
         return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
@@ -127,6 +130,11 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--record", metavar="DIR",
                         help="also record every topic into the rosbag2 MCAP bag DIR "
                              "(dh_tracker_bag recorder; the instrument waits for it)")
+    parser.add_argument("--realtime-priority", default="auto", metavar="N",
+                        help="SCHED_FIFO priority 1-99 of the loop's processes (instrument, "
+                             "stage, tracker), 0: normal scheduling; default auto: "
+                             "80 in real time, 0 in lockstep. Falls back to normal "
+                             "scheduling with one warning where not permitted")
     parser.add_argument("--timeout-s", type=float, default=0.0,
                         help="stop the graph after this wall time (0: no limit)")
     return parser.parse_args(argv)
@@ -135,6 +143,11 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     """Run the graph; returns the process exit code."""
     args = _parse(argv)
+    try:
+        priority = realtime_priority(args.clock_mode, args.realtime_priority)
+    except ValueError as error:
+        print(f"graph: --realtime-priority: {error}", file=sys.stderr)
+        return 2
     files = params_files(args.clock_mode) + args.params_file
     for f in files:
         if not os.path.isfile(f):
@@ -193,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
             graph.start("recorder", node_command(RECORDER, rec_files))
         instrument_proc = None
         for proc in processes(args.layout, sim_hardware=not args.no_sim_hardware):
-            graph.start(proc.name, process_command(proc, files))
+            graph.start(proc.name, process_command(proc, files), process_env(proc, priority))
             if any(n.name == "instrument" for n in proc.nodes):
                 instrument_proc = proc.name
         while True:

@@ -19,8 +19,9 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-__all__ = ["CLOCK_MODES", "DEFAULT_LAYOUT", "GRAPH", "LAYOUTS", "RECORDER", "NodeSpec",
-           "ProcessSpec", "config_dir", "params_files", "processes"]
+__all__ = ["CLOCK_MODES", "DEFAULT_LAYOUT", "DEFAULT_REALTIME_PRIORITY", "GRAPH", "LAYOUTS",
+           "RECORDER", "NodeSpec", "ProcessSpec", "config_dir", "params_files", "process_env",
+           "processes", "realtime_priority"]
 
 CLOCK_MODES = ("lockstep", "realtime")
 
@@ -36,14 +37,49 @@ class NodeSpec:
     #: niceness of its process: the supervisor only listens, so it yields the CPU to the
     #: loop's nodes (on 2 cores its wake-ups otherwise delay the tracker and stage)
     nice: int = 0
+    #: on the scan -> command -> state loop: runs SCHED_FIFO in real time (realtime_priority)
+    loop: bool = True
 
 
 GRAPH = (
     NodeSpec("dh_tracker_sim", "instrument", "instrument", hardware=True),
     NodeSpec("dh_tracker_sim", "stage", "stage", hardware=True),
     NodeSpec("dh_tracker_control", "tracker", "tracker"),
-    NodeSpec("dh_tracker_sim", "supervisor", "supervisor", nice=10),
+    NodeSpec("dh_tracker_sim", "supervisor", "supervisor", nice=10, loop=False),
 )
+
+#: SCHED_FIFO priority of the loop's processes in real time unless told otherwise
+#: (``graph --realtime-priority``, launch ``realtime_priority:=``); 0 in lockstep
+DEFAULT_REALTIME_PRIORITY = 80
+
+
+def realtime_priority(clock_mode: str, requested: str | int | None = None) -> int:
+    """The SCHED_FIFO priority of the loop processes: ``requested`` (an int, or ``auto`` /
+    None / '' for the default: DEFAULT_REALTIME_PRIORITY in real time, 0 in lockstep).
+
+    Raises:
+        ValueError: for a priority outside 0-99 or text that is not a number.
+    """
+    if requested is None or str(requested).strip() in ("", "auto"):
+        return DEFAULT_REALTIME_PRIORITY if clock_mode == "realtime" else 0
+    value = int(requested)
+    if not 0 <= value <= 99:
+        raise ValueError(f"realtime_priority = {value}; expected 0 (off) to 99")
+    return value
+
+
+#: how far below the loop's priority a process off the loop (the supervisor) runs
+OFF_LOOP_PRIORITY_DROP = 10
+
+
+def process_env(proc: ProcessSpec, priority: int) -> dict[str, str]:
+    """Environment additions of a process: its SCHED_FIFO priority (read by
+    dh_tracker_common.realtime before rclpy.init). A loop process gets ``priority``; one
+    off the loop (the supervisor) gets ``priority - 10``: below every loop process, so it
+    never delays a scan, but above the machine's ordinary work, so on a busy machine it
+    still keeps up with 2 kHz (at nice 10 alone its reader fell behind its QoS depth)."""
+    own = priority if proc.loop or priority <= 0 else max(1, priority - OFF_LOOP_PRIORITY_DROP)
+    return {"DH_TRACKER_REALTIME_PRIORITY": str(own)}
 
 #: the optional bag recorder (``graph --record DIR``); not part of the launch file's graph
 RECORDER = NodeSpec("dh_tracker_bag", "recorder", "recorder")
@@ -71,6 +107,11 @@ class ProcessSpec:
     def arguments(self) -> list[str]:
         """Arguments before ``--ros-args``: the container's node names."""
         return [] if len(self.nodes) == 1 else [n.name for n in self.nodes]
+
+    @property
+    def loop(self) -> bool:
+        """Whether a node of the loop runs in it (it then gets the real-time priority)."""
+        return any(n.loop for n in self.nodes)
 
     @property
     def nice(self) -> int:

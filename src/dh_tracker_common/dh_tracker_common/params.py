@@ -177,6 +177,12 @@ class CallbackTiming:
 
         return timed
 
+    def samples(self, name: str) -> array | None:
+        """An array to append durations (ns) of ``name`` to by hand, or None when disabled."""
+        if self.folder is None:
+            return None
+        return self._samples.setdefault(name, array("q"))
+
     def sent(self, stamp_ns: int) -> None:
         """A scan with this stamp is being published now."""
         if self.folder is not None:
@@ -262,6 +268,11 @@ def run_nodes(nodes: Sequence[tuple[Callable[[], Node], Callable[[Node], bool] |
     from rclpy.exceptions import InvalidParameterValueException, ParameterException
     from rclpy.executors import ExternalShutdownException
 
+    # SCHED_FIFO / affinity / mlockall when DH_TRACKER_REALTIME_PRIORITY asks for it, before
+    # rclpy.init so that the DDS threads inherit it (one warning if refused).
+    from .realtime import configure_process
+
+    configure_process(name=os.path.basename(sys.argv[0]))
     rclpy.init(args=args)
     created: list[Node] = []
     try:

@@ -9,6 +9,11 @@ restarted tracker picks up where the stage is. It depends only on the hardware c
 Malformed scans (length mismatch, fewer than 3 points, non-finite values, radius <= 0) are
 logged, counted and dropped.
 
+``delay_compensation`` (default off) selects the delay-compensated command
+(core.tracker.compensated_command_nm): it starts from the tracker's own last command
+instead of the scan centre, so a loop delay of several scans does not slow the correction
+down; with no delay it commands what eq. (8) commands. Off, the tracker keeps no state.
+
 Per scan, the estimate runs in Python floats (core.tracker.SingleScanEstimator: the same
 numbers as core.tracker.estimate without numpy's per-call overhead) and the outgoing
 messages are reused; DH_TRACKER_PROFILE=<folder> records per-callback timings.
@@ -17,6 +22,7 @@ messages are reused; DH_TRACKER_PROFILE=<folder> records per-callback timings.
 from __future__ import annotations
 
 import math
+import time
 from typing import Any
 
 from geometry_msgs.msg import PointStamped
@@ -49,6 +55,14 @@ TRACKER_PARAMS = (
           "k_theta assumed to report z_error = -theta_hat / k_theta, rad/nm", 1e-9, 10.0),
     Param("min_total_counts", 0,
           "scans with fewer counts hold the stage (lock_state ACQUIRING)", 0, 2**31),
+    Param("delay_compensation", False,
+          "start each command from the last command instead of the scan centre "
+          "(u = (1-a) u_prev + a c + K e): holds the correction rate under a loop delay"),
+    Param("compensation_loop_gain_xy", 0.24,
+          "a = K J assumed by delay_compensation for x and y (counts->nm loop gain)",
+          0.0, 2.0),
+    Param("compensation_loop_gain_z", 0.07,
+          "a = K J assumed by delay_compensation for z", 0.0, 2.0),
     Param("scan_queue_depth", 1000,
           "photon_scan messages kept for the tracker (1: always act on the newest scan, "
           "as real time wants; lockstep has one scan in flight)", 1, 100_000, read_only=True),
@@ -104,6 +118,12 @@ class Tracker(Node):
                                  queue_qos(int(values["scan_queue_depth"])))
         self.scans_used = 0
         self.scans_dropped = 0
+        self._last_command: list[float] | None = None
+        self._last_episode = -1
+        # profiling: reaction time (callback entry -> stage/command published) and the age
+        # of each scan on arrival (its stamp is its due time, system clock)
+        self._reaction = timing.samples("reaction (scan -> command published)")
+        self._age = timing.samples("scan age on arrival (stamp -> callback)")
         self.get_logger().info(f"tracker ready: gains {self._config.gains.tolist()}")
 
     def _apply(self, config: object, values: dict[str, Any]) -> None:
@@ -111,8 +131,15 @@ class Tracker(Node):
         self._min_counts = int(values["min_total_counts"])
         self._estimator = SingleScanEstimator(self._config.min_peak_separation_rad)
         self._gains = self._config.gains.tolist()
+        self._compensate = bool(values["delay_compensation"])
+        a_xy, a_z = values["compensation_loop_gain_xy"], values["compensation_loop_gain_z"]
+        self._loop_gains = [float(a_xy), float(a_xy), float(a_z)]
 
     def _on_scan(self, msg: PhotonScan) -> None:
+        if self._reaction is not None:
+            start = time.perf_counter_ns()
+            stamp = msg.header.stamp
+            self._age.append(time.time_ns() - stamp.sec * 1_000_000_000 - stamp.nanosec)
         problem = scan_problem(msg)
         if problem is not None:
             self.scans_dropped += 1
@@ -124,13 +151,23 @@ class Tracker(Node):
         c = msg.centre
         centre = [c.x * 1e9, c.y * 1e9, c.z * 1e9]
         locked = est.total >= self._min_counts
-        x, y, z = self._estimator.command_nm(centre, est, self._gains) if locked else centre
+        if not locked:
+            x, y, z = centre
+        elif self._compensate:
+            if self._last_command is None or msg.episode_index != self._last_episode:
+                self._last_command, self._last_episode = centre, msg.episode_index
+            x, y, z = self._last_command = self._estimator.compensated_command_nm(
+                centre, self._last_command, est, self._gains, self._loop_gains)
+        else:
+            x, y, z = self._estimator.command_nm(centre, est, self._gains)
 
         cmd = self._command_msg
         cmd.header = msg.header
         point = cmd.point
         point.x, point.y, point.z = x / 1e9, y / 1e9, z / 1e9
         self._send_command(cmd)
+        if self._reaction is not None:
+            self._reaction.append(time.perf_counter_ns() - start)
         if not self._estimate_pub.get_subscription_count():
             # Volatile topic: a message nobody is matched to reaches no one; skip building it.
             self.scans_used += 1

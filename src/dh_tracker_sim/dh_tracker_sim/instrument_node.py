@@ -5,12 +5,19 @@ Clock modes (``clock_mode``):
 * ``lockstep``: the instrument is the clock master. It publishes /clock, the particle's
   ground truth and scan k, then waits for the stage state answering scan k (its stamp is
   scan k's stamp) before it measures scan k+1. Deterministic at any machine speed.
-* ``realtime``: scan k is due at t0 + k T (T = 1 / rate_hz) and is stamped with that time,
-  as a hardware photon counter would produce it; a timer at rate_hz measures every scan that
-  is due at the latest stage state. A late timer (a busy machine) is caught up at once, so
-  the scan rate stays rate_hz on average; a backlog of more than ``max_catch_up_scans`` is
-  dropped and counted. The fraction of scans built on the state answering the previous
-  scan is counted as "fresh".
+* ``realtime``: an episode starts by *locking on*: scan 0 is published and the instrument
+  waits (re-sending it every ``lock_timeout_s``) until the stage state answering it comes
+  back, so the loop instrument -> tracker -> stage -> instrument is closed before the
+  particle moves, as a real instrument locks on before it tracks. From then on scan k is
+  due at t_lock + (k - 1) T (T = 1 / rate_hz) and is stamped with that time, as a
+  hardware photon counter would produce it. Each scan is measured at the stage position
+  that was valid at its due time (the last stage state that had arrived by then: the
+  instrument keeps the recent states with their arrival times), never at a later one, so
+  a late timer tick (a busy machine) publishes the scans that are due late but does not
+  invent physics: the particle and the stage are where they were at each due time. A
+  backlog of more than ``max_catch_up_scans`` is dropped and counted (one warning per
+  episode). The fraction of scans built on the state answering the previous scan is
+  counted as "fresh". ``particle/ground_truth`` is built only while someone subscribes.
 
 Per-scan work avoids numpy's per-call overhead (core.instrument.SingleScanMeasurer) and
 reuses its messages; DH_TRACKER_PROFILE=<folder> records per-callback timings
@@ -20,6 +27,7 @@ reuses its messages; DH_TRACKER_PROFILE=<folder> records per-callback timings
 from __future__ import annotations
 
 from array import array
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -75,9 +83,15 @@ INSTRUMENT_PARAMS = (
           "lockstep: re-publish the pending scan if no stage state answers within this time, s",
           1e-3, 60.0),
     Param("frame_id", "stage", "frame of the scan centre and the ground truth"),
-    Param("max_catch_up_scans", 20,
+    Param("max_catch_up_scans", 200,
           "realtime: scans a late timer measures at once; a larger backlog is dropped",
           1, 100_000),
+    Param("lock_timeout_s", 0.1,
+          "realtime: re-send the lock-on scan if its stage state has not come back, s",
+          1e-3, 60.0),
+    Param("inject_delay_scans", 0,
+          "lockstep: measure scan k+1 at the stage position answering scan k - m (a loop "
+          "delay of m extra scans, for testing delay-tolerant control)", 0, 10_000),
 )
 
 
@@ -122,6 +136,14 @@ class Instrument(Node):
 
         self._stage_nm = [0.0, 0.0, 0.0]
         self._state_stamp_ns = -1
+        # realtime: recent stage states (arrival steady ns, position nm, stamp ns), so each
+        # scan is measured at the position valid at its due time
+        self._states: deque[tuple[int, list[float], int]] = deque(maxlen=1024)
+        self._locking = False          # realtime: waiting for the lock-on round trip
+        self._scan0_stamp_ns = -1
+        # lockstep delay injection: positions answering the last m + 1 scans
+        self._delay = int(values["inject_delay_scans"])
+        self._delayed: deque[list[float]] = deque(maxlen=self._delay + 1)
         # Messages reused scan after scan (publish copies them); only the fields change.
         self._scan_msg = PhotonScan()
         self._truth_msg = PointStamped()
@@ -185,7 +207,11 @@ class Instrument(Node):
         msg.header.frame_id = self._truth_msg.header.frame_id = frame
         self._t0_ns = self.get_clock().now().nanoseconds
         self._t0_steady_ns = self._steady.now().nanoseconds
+        self._scan0_stamp_ns = self._t0_ns
+        self._delayed.clear()
+        self._pending_ns = -1
         self._running = True
+        self._locking = not self._lockstep
         self._publish_event(EpisodeEvent.EVENT_START)
         self.get_logger().info(f"episode {self._episode} started (seed {self._seed}, "
                                f"{self._n_scans} scans)")
@@ -195,6 +221,10 @@ class Instrument(Node):
         self._publish_event(EpisodeEvent.EVENT_END)
         fresh = (f", {self.fresh_scans} of {max(self._k - 1, 0)} scans on the state answering "
                  f"the previous scan, {self.scans_dropped} dropped" if not self._lockstep else "")
+        if self.scans_dropped:
+            self.get_logger().warn(f"episode {self._episode}: {self.scans_dropped} scans were "
+                                   "dropped (the instrument fell more than max_catch_up_scans "
+                                   "behind); they never reach the tracker or the supervisor")
         self.get_logger().info(f"episode {self._episode} ended after {self._k} scans{fresh}")
         episodes = int(self._values["episodes"])
         if episodes and self._episode + 1 >= episodes:
@@ -227,14 +257,28 @@ class Instrument(Node):
     def _scan_stamp_ns(self) -> int:
         if self._lockstep:
             return self._total_scans * self._period_ns
+        if self._k == 0:
+            return self._scan0_stamp_ns                  # the lock-on scan
         return self._t0_ns + self._k * self._period_ns   # when scan k is due
 
-    def _publish_scan(self) -> None:
-        """Measure and publish scan k at the current stage position."""
+    def _stage_at(self, due_steady_ns: int) -> tuple[list[float], int]:
+        """realtime: the stage position (and its stamp) valid at a scan's due time: the
+        last state that had arrived by then (the latest one if none is that old)."""
+        states = self._states
+        if not states:
+            return self._stage_nm, self._state_stamp_ns
+        for arrived, position, stamp in reversed(states):
+            if arrived <= due_steady_ns:
+                return position, stamp
+        return states[0][1], states[0][2]
+
+    def _publish_scan(self, stage: list[float] | None = None) -> None:
+        """Measure and publish scan k at ``stage`` (default: the current stage position)."""
         stamp_ns = self._scan_stamp_ns()
         sec, nanosec = divmod(stamp_ns, 1_000_000_000)
         particle = self._trajectory[self._k]
-        stage = self._stage_nm
+        if stage is None:
+            stage = self._delayed[0] if self._delay and self._delayed else self._stage_nm
         msg = self._scan_msg
         msg.counts = array("I", self._measure(self._seed, self._k, stage, particle))
         msg.scan_index = self._k
@@ -244,11 +288,12 @@ class Instrument(Node):
         # The scan first: it is on the loop's critical path; truth and clock are not.
         self._timing.sent(stamp_ns)
         self._send_scan(msg)
-        truth = self._truth_msg
-        point = truth.point
-        point.x, point.y, point.z = particle[0] / 1e9, particle[1] / 1e9, particle[2] / 1e9
-        truth.header.stamp.sec, truth.header.stamp.nanosec = sec, nanosec
-        self._send_truth(truth)
+        if self._lockstep or self._truth_pub.get_subscription_count():
+            truth = self._truth_msg
+            point = truth.point
+            point.x, point.y, point.z = particle[0] / 1e9, particle[1] / 1e9, particle[2] / 1e9
+            truth.header.stamp.sec, truth.header.stamp.nanosec = sec, nanosec
+            self._send_truth(truth)
         if self._clock_pub is not None and self._clock_pub.get_subscription_count():
             clock = self._clock_msg.clock
             clock.sec, clock.nanosec = sec, nanosec
@@ -267,11 +312,29 @@ class Instrument(Node):
         stamp = msg.header.stamp
         stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
         point = msg.point
-        self._stage_nm = [point.x * 1e9, point.y * 1e9, point.z * 1e9]
+        self._stage_nm = position = [point.x * 1e9, point.y * 1e9, point.z * 1e9]
         self._state_stamp_ns = stamp_ns
         self._timing.answered(stamp_ns)
-        if not self._lockstep or not self._running or stamp_ns != self._pending_ns:
+        if not self._lockstep:
+            now = self._steady.now().nanoseconds
+            self._states.append((now, position, stamp_ns))
+            if self._locking and self._running and stamp_ns == self._scan0_stamp_ns:
+                # The loop is closed: the episode's clock starts now (scan 1 is due now).
+                self._locking = False
+                self._t0_steady_ns = now - self._period_ns
+                self._t0_ns = self.get_clock().now().nanoseconds - self._period_ns
+                self._k = 1
+                self._total_scans += 1
+                # The timer's phase follows the scans' due times (scan k + 1 is due one
+                # period after scan k), so each scan is measured when it is due rather than
+                # up to a period later.
+                self._timer.reset()
+                self._realtime_tick()
             return
+        if not self._running or stamp_ns != self._pending_ns:
+            return
+        if self._delay:
+            self._delayed.append(position)
         self._pending_ns = -1
         self._advance()
         if self._running:
@@ -295,32 +358,49 @@ class Instrument(Node):
             return True
         wanted = int(self._values["min_scan_subscribers"])
         return (self.count_subscribers(topics.PHOTON_SCAN) >= wanted
-                and self.count_subscribers(topics.GROUND_TRUTH) >= min(wanted, 1)
+                # lockstep: the supervisor pairs scans with the ground truth; in real time
+                # it may regenerate the truth from the seed (truth_from_seed)
+                and (not self._lockstep
+                     or self.count_subscribers(topics.GROUND_TRUTH) >= min(wanted, 1))
                 and self.count_publishers(topics.STAGE_STATE) > 0)
 
     def _realtime_tick(self) -> None:
         if self._episode < 0 and not self.done and self._graph_ready():
             self._start_episode()
-            self.fresh_scans = self.scans_dropped = 0
         if not self._running:
             return
-        # Scans k .. due-1 are due by now (scan k at t0 + k T): measure them all, at most
-        # max_catch_up_scans at once; a longer backlog is dropped (and counted).
+        if self._locking:
+            if self._k == 0 and self._pending_ns < 0:
+                self.fresh_scans = self.scans_dropped = 0
+                self._states.clear()
+                self._publish_scan()          # the lock-on scan, at the current position
+            elif (self._steady.now() - self._sent_at).nanoseconds * 1e-9 \
+                    > self._values["lock_timeout_s"]:
+                self._publish_scan()          # its state did not come back: send it again
+            return
+        # Scans k .. due-1 are due by now (scan k at t0 + k T): measure each of them at the
+        # stage position valid at its own due time, at most max_catch_up_scans at once; a
+        # longer backlog is dropped (and counted).
+        period = self._period_ns
         elapsed = self._steady.now().nanoseconds - self._t0_steady_ns
-        due = min(elapsed // self._period_ns + 1, self._n_scans)
+        due = min(elapsed // period + 1, self._n_scans)
         backlog = due - self._k - int(self._values["max_catch_up_scans"])
         if backlog > 0:
+            if not self.scans_dropped:
+                self.get_logger().warn(
+                    f"episode {self._episode}: the instrument fell {backlog} scans behind at "
+                    f"scan {self._k} and dropped them (more are counted, reported at the "
+                    "episode's end)")
             self.scans_dropped += backlog
             self._k += backlog
             self._total_scans += backlog
         episode = self._episode
         while self._running and self._episode == episode and self._k < due:
-            if self._k == 0:
-                self.fresh_scans = self.scans_dropped = 0
+            stage, stamp = self._stage_at(self._t0_steady_ns + self._k * period)
             # _pending_ns still holds the stamp of the previous scan here.
-            if self._k > 0 and self._state_stamp_ns == self._pending_ns:
+            if stamp == self._pending_ns:
                 self.fresh_scans += 1
-            self._publish_scan()
+            self._publish_scan(stage)
             self._advance()
 
     def destroy_node(self) -> None:

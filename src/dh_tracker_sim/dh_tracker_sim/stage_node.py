@@ -7,12 +7,16 @@ which scan a state answers.
 Each command is applied at once (one model step) and answered by a state, so the state
 answering scan k reaches the instrument before it measures scan k+1.
 
-* ``lockstep``: nothing else happens; time stands still between commands.
-* ``realtime``: in addition, a timer at ``rate_hz`` keeps stepping the model and
-  publishing the state in every period without a command, so the stage settles at its
-  target with a lag when commands stop. An ideal stage (both bandwidths 0) is at its
-  (clipped) target after each command and has nothing to step in between: its timer is
-  paused (no 2 kHz wake-ups) until a parameter change gives it a lag.
+* ``lockstep``: one model step of one period per command; time stands still between
+  commands.
+* ``realtime``: a command is applied the moment it arrives, as a galvo driver would: the
+  first-order lag model is advanced over the wall time elapsed since its last update
+  (towards the previous target), the new target is set and the state is published at once.
+  A timer at ``rate_hz`` keeps advancing the model over the elapsed time and publishing the
+  state, so a lagging stage reports its motion between commands. An ideal stage (both
+  bandwidths 0) is at its (clipped) target the moment a command arrives and has nothing
+  to step in between: its timer is paused (no 2 kHz wake-ups) until a parameter change
+  gives it a lag.
 """
 
 from __future__ import annotations
@@ -76,7 +80,8 @@ class Stage(Node):
         validate_changes(self, STAGE_PARAMS, build_config, self._apply)
         self._position_nm = np.zeros(3)
         self._target_nm = np.zeros(3)
-        self._commanded = False   # a command was answered in the current timer period
+        self._updated_ns = 0      # realtime: steady time the model was last advanced to
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._stamp = self.get_clock().now().to_msg()
         self._state_msg = PointStamped()   # reused: publish copies it
         self._state_pub = self.create_publisher(PointStamped, topics.STAGE_STATE,
@@ -89,7 +94,7 @@ class Stage(Node):
         self._lockstep = values["clock_mode"] == "lockstep"
         if not self._lockstep:
             self._timer = self.create_timer(self._period_s, timing.wrap("tick", self._tick),
-                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
+                                            clock=self._steady)
             self._pause_timer_if_ideal()
         self._publish()   # latched: late subscribers learn where the stage is
         self.get_logger().info(f"stage ready: {values['clock_mode']}, "
@@ -111,9 +116,17 @@ class Stage(Node):
         elif not ideal and timer.is_canceled():
             timer.reset()
 
-    def _step(self) -> None:
+    def _advance_to_now(self) -> None:
+        """realtime: advance the model over the wall time since its last update."""
+        now = self._steady.now().nanoseconds
+        elapsed_s = (now - self._updated_ns) * 1e-9 if self._updated_ns else 0.0
+        self._updated_ns = now
+        if elapsed_s > 0.0:
+            self._step(elapsed_s)
+
+    def _step(self, dt_s: float | None = None) -> None:
         config = self._config
-        lag_xy, lag_z = config.lag_factors(self._period_s)
+        lag_xy, lag_z = config.lag_factors(self._period_s if dt_s is None else dt_s)
         target = self._target_nm
         if lag_xy == 1.0 and lag_z == 1.0:
             # stage_step_nm's ideal-actuator case (the position is the clipped command) in
@@ -140,17 +153,18 @@ class Stage(Node):
             self.get_logger().error(f"dropping non-finite stage command {target} nm",
                                     throttle_duration_sec=1.0)
             return
-        self._target_nm = target
+        if self._lockstep or self._config.lag_factors(self._period_s) == (1.0, 1.0):
+            # lockstep: one period's step; an ideal stage: at its target on arrival
+            self._target_nm = target
+            self._step()
+        else:
+            self._advance_to_now()     # towards the previous target until now
+            self._target_nm = target
         self._stamp = msg.header.stamp
-        self._commanded = True
-        self._step()
         self._publish()
 
     def _tick(self) -> None:
-        if self._commanded:
-            self._commanded = False   # a command was answered in this period already
-            return
-        self._step()
+        self._advance_to_now()
         self._publish()
 
     def destroy_node(self) -> None:

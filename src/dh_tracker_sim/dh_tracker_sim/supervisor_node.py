@@ -5,6 +5,15 @@ ground truth x_p[k] by stamp, accounts the tracking error with the same
 :class:`~dh_tracker_sim.core.metrics.MetricsAccumulator` as the reference runner, and
 publishes ``episode/result`` when the episode ends or, with ``end_episode_on_loss``, as
 soon as |x_s - x_p| > gamma (then it asks the instrument to end the episode).
+
+With ``truth_from_seed`` (config/realtime.yaml) it does not subscribe to the ground truth:
+it regenerates the particle's trajectory from the episode's seed, D and duration (the
+start event) and its start (scan 0's centre: each episode starts with the particle at the
+scan centre), the same counter-based draws as the instrument's. That saves the instrument
+a 2 kHz publish and the supervisor a second wake-up per scan in real time.
+
+Scans that never arrive (dropped by a real-time instrument that fell behind) are skipped
+and reported in one warning per episode.
 """
 
 from __future__ import annotations
@@ -23,6 +32,7 @@ from dh_tracker_common.params import CallbackTiming, Param, declare, run_node, v
 from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult, PhotonScan
 
 from .core.metrics import MetricsAccumulator
+from .core.physics import brownian_trajectory_nm
 
 __all__ = ["SUPERVISOR_PARAMS", "Supervisor", "main"]
 
@@ -31,6 +41,9 @@ SUPERVISOR_PARAMS = (
     Param("end_episode_on_loss", True, "ask the instrument to end an episode once it is lost"),
     Param("rate_hz", 2000.0, "scan rate of the instrument, Hz", 1.0, 1e5, read_only=True),
     Param("background_counts", 1.0, "N_B, to report the signal count rate per lobe", 0.0, 50.0),
+    Param("truth_from_seed", False,
+          "regenerate the ground truth from the episode's seed instead of subscribing to "
+          "particle/ground_truth", read_only=True),
 )
 
 
@@ -51,6 +64,11 @@ class _Episode:
     published: bool = False
     missed: int = 0
     pending: dict[int, tuple[np.ndarray, int, int]] = field(default_factory=dict)
+    #: truth_from_seed: the particle's trajectory (nm) once the start and scan 0 are known
+    trajectory: np.ndarray | None = None
+    #: truth_from_seed: scans that came before the trajectory was known
+    waiting: list[tuple[int, tuple[float, float, float], int, int]] = field(
+        default_factory=list)
 
 
 
@@ -71,8 +89,10 @@ class Supervisor(Node):
         self._timing = timing = CallbackTiming.from_env(self.get_name())
         self.create_subscription(PhotonScan, topics.PHOTON_SCAN,
                                  timing.wrap("on_scan", self._on_scan), topics.LOOP_QOS)
-        self.create_subscription(PointStamped, topics.GROUND_TRUTH,
-                                 timing.wrap("on_truth", self._on_truth), topics.LOOP_QOS)
+        self._truth_from_seed = bool(self._values["truth_from_seed"])
+        if not self._truth_from_seed:
+            self.create_subscription(PointStamped, topics.GROUND_TRUTH,
+                                     timing.wrap("on_truth", self._on_truth), topics.LOOP_QOS)
         self.create_subscription(EpisodeEvent, topics.EPISODE_EVENT, self._on_event,
                                  topics.EVENTS_QOS)
         self._end_client = self.create_client(Trigger, topics.END_EPISODE_SERVICE)
@@ -93,6 +113,7 @@ class Supervisor(Node):
         episode = self._episode(msg.episode_index)
         if msg.event == EpisodeEvent.EVENT_START:
             episode.start = msg
+            self._replay_waiting(msg.episode_index)
         elif msg.event == EpisodeEvent.EVENT_END:
             episode.start = episode.start or msg
             episode.expected_scans = int(msg.scans)
@@ -114,8 +135,6 @@ class Supervisor(Node):
             self._advance(index)
             if episode.published:
                 return
-        if episode.missed:
-            self.get_logger().warn(f"episode {index}: {episode.missed} scans never arrived")
         self._publish(episode, episode.end_stamp)
 
     def _on_truth(self, msg: PointStamped) -> None:
@@ -128,9 +147,47 @@ class Supervisor(Node):
         stamp, c = msg.header.stamp, msg.centre
         key = stamp.sec * 1_000_000_000 + stamp.nanosec
         counts = msg.counts
+        if self._truth_from_seed:
+            self._scan_from_seed(msg.episode_index, msg.scan_index,
+                                 (c.x * 1e9, c.y * 1e9, c.z * 1e9), sum(counts), len(counts))
+            return
         self._scans[key] = (msg.episode_index, msg.scan_index,
                             (c.x * 1e9, c.y * 1e9, c.z * 1e9), sum(counts), len(counts))
         self._match(key)
+
+    def _scan_from_seed(self, index: int, scan: int, centre: tuple[float, float, float],
+                        total: int, n: int) -> None:
+        episode = self._episode(index)
+        if episode.published:
+            return
+        if episode.trajectory is None:
+            episode.waiting.append((scan, centre, total, n))
+            self._replay_waiting(index)
+            return
+        if scan >= episode.trajectory.shape[0] or scan < episode.next_scan:
+            return
+        px, py, pz = episode.trajectory[scan]
+        cx, cy, cz = centre
+        episode.pending[scan] = (np.array([cx - px, cy - py, cz - pz]), total, n)
+        self._advance(index)
+
+    def _replay_waiting(self, index: int) -> None:
+        """truth_from_seed: build the trajectory once the start event and scan 0 are here,
+        then account the scans that waited for it."""
+        episode = self._episode(index)
+        if not self._truth_from_seed or episode.trajectory is not None or episode.start is None:
+            return
+        first = [w for w in episode.waiting if w[0] == 0]
+        if not first:
+            return
+        start = episode.start
+        steps = max(1, int(round(start.duration * self._values["rate_hz"])))
+        episode.trajectory = brownian_trajectory_nm(
+            int(start.seed), steps, start.diffusion_coefficient * 1e12,
+            1.0 / self._values["rate_hz"], start_nm=np.array(first[0][1]))
+        waiting, episode.waiting = episode.waiting, []
+        for scan, centre, total, n in waiting:
+            self._scan_from_seed(index, scan, centre, total, n)
 
     def _match(self, key: int) -> None:
         if key not in self._truth or key not in self._scans:
@@ -150,8 +207,10 @@ class Supervisor(Node):
             # A scan never arrived (a reader too slow for its QoS depth): skip the gap
             # rather than wait for it forever, and say so.
             first = min(episode.pending)
-            self.get_logger().warn(f"episode {index}: scans {episode.next_scan}..{first - 1} "
-                                   "never arrived; skipping them")
+            if not episode.missed:
+                self.get_logger().warn(f"episode {index}: scans {episode.next_scan}..{first - 1} "
+                                       "never arrived; skipping them (further gaps are "
+                                       "counted and reported at the episode's end)")
             episode.missed += first - episode.next_scan
             episode.next_scan = first
         while episode.next_scan in episode.pending:
@@ -168,6 +227,10 @@ class Supervisor(Node):
 
     def _publish(self, state: _Episode, stamp: Any) -> None:
         state.published = True
+        if state.missed:
+            index = state.start.episode_index if state.start is not None else -1
+            self.get_logger().warn(f"episode {index}: {state.missed} scans never arrived "
+                                   "and were not accounted")
         episode = state.start
         assert episode is not None
         m = state.acc.result(1.0 / self._values["rate_hz"], state.n_points,

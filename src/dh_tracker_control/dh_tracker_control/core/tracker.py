@@ -28,7 +28,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from dh_tracker_common.core.validation import ConfigError, check_range
 
-__all__ = ["ControllerConfig", "Estimate", "SingleScanEstimator", "estimate", "next_command_nm"]
+__all__ = ["ControllerConfig", "Estimate", "SingleScanEstimator", "compensated_command_nm",
+           "estimate", "next_command_nm"]
 
 Array = NDArray[np.float64]
 
@@ -138,6 +139,31 @@ def next_command_nm(centre_nm: ArrayLike, est: Estimate, config: ControllerConfi
     return np.asarray(centre_nm, dtype=float) + config.gains * signals
 
 
+def compensated_command_nm(centre_nm: ArrayLike, last_command_nm: ArrayLike, est: Estimate,
+                           config: ControllerConfig, loop_gains: ArrayLike) -> Array:
+    """The delay-compensated command (a Smith-predictor form of eq. 8).
+
+    Eq. (8) commands ``u_k = c_k + K e_k`` from the scan centre ``c_k``; with a loop delay
+    of m scans ``c_k`` is the command of m + 1 scans ago and the error obeys
+    ``e[k+1] = (1 - a) e[k-m]`` (a = K J, the loop gain): stable, but it corrects only
+    once per m + 1 scans. This law starts from the tracker's own last command instead:
+
+        u_k = (1 - a) u_{k-1} + a c_k + K e_k
+
+    With no delay (c_k = u_{k-1}) it is eq. (8); with a delay and ``loop_gains`` equal to
+    the loop gain a per axis, a still particle's stage position obeys
+    ``u_k = (1 - a) u_{k-1}`` whatever m: the correction rate of the undelayed loop.
+
+    Args:
+        centre_nm, last_command_nm: scan centre and the previous command, ``batch + (3,)``.
+        loop_gains: the assumed loop gain a per axis (x, y, z), each in (0, 2).
+    """
+    a = np.asarray(loop_gains, dtype=float)
+    signals = np.stack([est.e_x, est.e_y, est.theta_hat], axis=-1)
+    return ((1.0 - a) * np.asarray(last_command_nm, dtype=float)
+            + a * np.asarray(centre_nm, dtype=float) + config.gains * signals)
+
+
 class SingleScanEstimator:
     """:func:`estimate` and :func:`next_command_nm` for one scan, in Python floats and ints.
 
@@ -202,3 +228,12 @@ class SingleScanEstimator:
         signals = (est.e_x, est.e_y, est.theta_hat)
         return [float(c) + float(g) * float(s)
                 for c, g, s in zip(centre_nm, gains, signals, strict=True)]
+
+    @staticmethod
+    def compensated_command_nm(centre_nm: Sequence[float], last_command_nm: Sequence[float],
+                               est: Estimate, gains: Sequence[float],
+                               loop_gains: Sequence[float]) -> list[float]:
+        """:func:`compensated_command_nm` for one scan (the same operations in order)."""
+        signals = (est.e_x, est.e_y, est.theta_hat)
+        return [(1.0 - a) * u + a * c + g * s for c, u, g, s, a in
+                zip(centre_nm, last_command_nm, gains, signals, loop_gains, strict=True)]

@@ -21,7 +21,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dh_tracker_common.core.validation import check_range
-from dh_tracker_control.core.tracker import ControllerConfig, estimate, next_command_nm
+from dh_tracker_control.core.tracker import (
+    ControllerConfig,
+    compensated_command_nm,
+    estimate,
+    next_command_nm,
+)
 from dh_tracker_sim.core.config import MotionConfig, PsfConfig, ScanConfig, StageConfig
 from dh_tracker_sim.core.instrument import measure_scan
 from dh_tracker_sim.core.metrics import EpisodeMetrics, MetricsAccumulator
@@ -104,6 +109,8 @@ def run_episodes(
     trajectories_nm: ArrayLike | None = None,
     record: bool = False,
     stop_on_loss: bool = True,
+    delay_scans: int = 0,
+    compensation_loop_gains: ArrayLike | None = None,
 ) -> EpisodeBatch:
     """Run closed-loop episodes, one per seed.
 
@@ -115,6 +122,11 @@ def run_episodes(
             episode's scans; replaces the seed's own trajectory (replay of recorded episodes).
         record: keep the per-scan :class:`EpisodeTrace` (memory O(B K n)).
         stop_on_loss: stop once every episode of the batch is lost.
+        delay_scans: an extra loop delay of m scans: scan j (j >= 1) is measured at the
+            stage position that answered scan max(0, j - 1 - m) (the instrument's
+            ``inject_delay_scans`` in a lockstep graph); 0: the undelayed loop.
+        compensation_loop_gains: the tracker's ``delay_compensation`` with these loop
+            gains (x, y, z) (core.tracker.compensated_command_nm); None: eq. (8).
 
     Returns:
         :class:`EpisodeBatch` with the metrics of each episode.
@@ -137,11 +149,21 @@ def run_episodes(
             "counts": np.zeros((batch, steps, config.scan.n_points), dtype=np.int64),
             "theta_hat": np.full((batch, steps), np.nan),
         }
+    history = [stage]          # history[i]: the stage position after command i - 1
+    last_command = stage
     for k in range(steps):
         x_p = particle[:, k]
+        if delay_scans:
+            stage = history[0] if k == 0 else history[max(1, k - delay_scans)]
         counts = measure_scan(seeds, k, stage, x_p, config.psf, config.scan)
         est = estimate(counts, angles, ctrl.min_peak_separation_rad)
-        command = next_command_nm(stage, est, ctrl)
+        if compensation_loop_gains is None:
+            command = next_command_nm(stage, est, ctrl)
+        else:
+            if k == 0:
+                last_command = stage
+            command = last_command = compensated_command_nm(stage, last_command, est, ctrl,
+                                                            compensation_loop_gains)
         alive = acc.add(stage - x_p, est.total)
         if record:
             rec["stage_nm"][:, k] = stage
@@ -150,8 +172,10 @@ def run_episodes(
             rec["theta_hat"][:, k] = est.theta_hat
         if stop_on_loss and not alive.any():
             break
-        stage = stage_step_nm(stage, command, lag_xy, lag_z,
+        stage = stage_step_nm(history[-1] if delay_scans else stage, command, lag_xy, lag_z,
                               config.stage.travel_xy_nm, config.stage.travel_z_nm)
+        if delay_scans:
+            history.append(stage)
     metrics = acc.result(period, config.scan.n_points, config.psf.background_counts)
     trace = EpisodeTrace(**rec) if record else None
     return EpisodeBatch(seeds=seeds, metrics=metrics, trace=trace)

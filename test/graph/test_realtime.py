@@ -1,0 +1,112 @@
+"""Real time on real DDS: the mechanisms (stage acting on arrival, an episode that waits for
+a closed loop, delay injection through the nodes) and one smoke test. No timing
+thresholds: the numbers belong to bench/bench_graph.py."""
+
+from __future__ import annotations
+
+import subprocess
+import time
+
+import numpy as np
+import pytest
+from conftest import INSTALL
+from geometry_msgs.msg import PointStamped
+
+from dh_tracker_common import topics
+from dh_tracker_common.conversions import point_to_nm
+from dh_tracker_msgs.msg import EpisodeResult, PhotonScan
+from dh_tracker_tuning.core import EpisodeConfig, run_episodes
+
+GRAPH_CMD = INSTALL / "dh_tracker_bringup/lib/dh_tracker_bringup/graph"
+
+
+def test_stage_applies_each_command_on_arrival(graph):
+    """A real-time ideal stage answers each command at once, with the command's stamp and
+    position, and publishes nothing on its own between commands."""
+    graph.listen(PointStamped, topics.STAGE_STATE, topics.STATE_PUBLISHER_QOS)
+    graph.start("stage", clock_mode="realtime", command_queue_depth=1)
+    pub = graph.node.create_publisher(PointStamped, topics.STAGE_COMMAND, topics.LOOP_QOS)
+    graph.wait_for(lambda: pub.get_subscription_count() and graph.received(topics.STAGE_STATE),
+                   30, "the stage")
+    for i in range(1, 6):
+        cmd = PointStamped()
+        cmd.header.stamp.sec = i
+        cmd.point.x, cmd.point.y, cmd.point.z = i * 1e-8, -i * 1e-8, 2e-9
+        pub.publish(cmd)
+        graph.wait_for(lambda i=i: any(m.header.stamp.sec == i
+                                       for m in graph.received(topics.STAGE_STATE)),
+                       10, f"the state answering command {i}")
+        state = [m for m in graph.received(topics.STAGE_STATE) if m.header.stamp.sec == i]
+        assert len(state) == 1
+        np.testing.assert_allclose(point_to_nm(state[0].point), [i * 10.0, -i * 10.0, 2.0])
+    count = len(graph.received(topics.STAGE_STATE))
+    time.sleep(0.3)                                 # 600 periods of its 2 kHz rate
+    assert len(graph.received(topics.STAGE_STATE)) == count   # 1 latched + 5 answers
+
+
+def test_realtime_episode_waits_for_a_closed_loop(graph):
+    """Without a tracker no stage state answers the lock-on scan: the instrument re-sends
+    scan 0 and the particle does not move. Once a tracker runs, the loop closes and the
+    episode runs, scan 1 measured at the position commanded from scan 0."""
+    graph.listen(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
+    graph.listen(PointStamped, topics.STAGE_COMMAND, topics.LOOP_QOS)
+    graph.start("stage", clock_mode="realtime", command_queue_depth=1)
+    graph.start("instrument", clock_mode="realtime", min_scan_subscribers=1,
+                episode_duration_s=1.0, lock_timeout_s=0.05)
+    graph.wait_for(lambda: len(graph.received(topics.PHOTON_SCAN)) >= 3, 30,
+                   "re-sent lock-on scans")
+    scans = graph.received(topics.PHOTON_SCAN)
+    assert {m.scan_index for m in scans} == {0}
+    assert len({(m.header.stamp.sec, m.header.stamp.nanosec) for m in scans}) == 1
+    graph.start("tracker", scan_queue_depth=1)
+    graph.wait_for(lambda: any(m.scan_index > 10 for m in graph.received(topics.PHOTON_SCAN)),
+                   30, "the episode's scans")
+    first_command = next(m for m in graph.received(topics.STAGE_COMMAND)
+                         if (m.header.stamp.sec, m.header.stamp.nanosec)
+                         == (scans[0].header.stamp.sec, scans[0].header.stamp.nanosec))
+    scan1 = next(m for m in graph.received(topics.PHOTON_SCAN) if m.scan_index == 1)
+    np.testing.assert_allclose(point_to_nm(scan1.centre), point_to_nm(first_command.point),
+                               atol=1e-6)
+
+
+def test_lockstep_delay_injection_through_the_nodes_equals_the_reference_runner(graph):
+    """inject_delay_scans = 2 in the instrument and delay_compensation in the tracker give
+    the reference runner's episode with delay_scans = 2 and the same law, count for count."""
+    graph.listen(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
+    graph.listen(EpisodeResult, topics.EPISODE_RESULT, topics.EVENTS_QOS)
+    graph.start("stage")
+    graph.start("tracker", delay_compensation=True)
+    graph.start("supervisor")
+    graph.start("instrument", seed=5, episode_duration_s=0.5, min_scan_subscribers=3,
+                inject_delay_scans=2)
+    graph.wait_for(lambda: graph.received(topics.EPISODE_RESULT), 60, "the episode result")
+    graph.wait_for(lambda: len({m.scan_index for m in graph.received(topics.PHOTON_SCAN)})
+                   >= 900, 20, "the photon scans")
+    by_index = {m.scan_index: m for m in graph.received(topics.PHOTON_SCAN)}
+    index = np.array(sorted(by_index))
+    counts = np.array([list(by_index[k].counts) for k in index])
+    centres = np.array([point_to_nm(by_index[k].centre) for k in index])
+    result = graph.received(topics.EPISODE_RESULT)[0]
+    ref = run_episodes(EpisodeConfig(duration_s=0.5), [5], record=True, delay_scans=2,
+                       compensation_loop_gains=(0.24, 0.24, 0.07))
+    np.testing.assert_array_equal(counts, ref.trace.counts[0][index])
+    np.testing.assert_allclose(centres, ref.trace.stage_nm[0][index], rtol=0, atol=1e-6)
+    assert result.error_xy * 1e9 == pytest.approx(ref.metrics.error_xy_nm[0], rel=1e-9)
+
+
+@pytest.mark.parametrize("layout", ["separate"])
+def test_realtime_smoke_slow_particle_is_held(graph, layout):
+    """The plain real-time graph (one process per node, SCHED_FIFO where permitted) holds
+    a slow particle (D = 0.05 um^2/s) for 3 s on a shared machine."""
+    env = dict(graph.env)
+    done = subprocess.run([str(GRAPH_CMD), "--clock-mode", "realtime", "--layout", layout,
+                           "--duration-s", "3", "--diffusion-um2-per-s", "0.05",
+                           "--timeout-s", "120"],
+                          env=env, capture_output=True, text=True, timeout=180)
+    assert done.returncode == 0, done.stdout + done.stderr
+    lost = [line for line in done.stdout.splitlines() if "episodes lost" in line]
+    assert lost and lost[0].split()[-1] == "0%", done.stdout + done.stderr[-3000:]
+    # the scheduling: applied silently, or at most one warning per process
+    warnings = [line for line in done.stderr.splitlines() if "real-time set-up refused" in line]
+    assert len(warnings) <= 4
+
