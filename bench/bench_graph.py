@@ -1,7 +1,18 @@
 """Benchmark of the node graph on this machine (not a test; prints and writes numbers).
 
-    . ./env.sh && python bench/bench_graph.py [--lockstep-s 5] [--realtime-s 60]
-        [--variants separate:events,sim_hardware:events,single:events] [--py-spy DIR]
+    . ./env.sh && python bench/bench_graph.py --lockstep-s 0 --realtime-s 60 \
+        --variants separate:events,single:events --priorities 80,0 --out /tmp/graph.json
+    python bench/bench_graph.py --help        # every option with its default
+
+Real-time runs (``--realtime-s``, one episode per variant and priority) report: tracking
+time and E_xy next to the reference runner's (lockstep's, bit-identical) for the same seed;
+the tracker's reaction time (photon_scan callback entered -> stage/command published,
+inside the node) p50/p99/max; the loop latency photon_scan published -> stage/state
+received p50/p99/p99.9/max; the fresh fraction; dropped scans; CPU per scan over all
+processes; /proc/loadavg and the busiest other processes beside each run; the machine's
+per-thread arithmetic floor (bench_evaluator's compiled photon-sample loop) once per
+invocation, so that machines compare. ``--priorities`` runs every variant with the loop's
+processes at each SCHED_FIFO priority (0: normal scheduling).
 
 Each variant is a process layout (graph_description.LAYOUTS) and an executor
 (``events``: rclpy's EventsExecutor, ``single``: the SingleThreadedExecutor), run one after
@@ -19,8 +30,9 @@ extra subscriber loads the machine. The bench's own node only listens to episode
 (to read each process's CPU time from /proc/<pid>/stat at the start and the end of the
 episode). Per-callback times of every node are kept in the results too.
 
-Results go to bench/results/graph.json (``--out``), with /proc/loadavg before and after
-each run: the machine may be shared. Runs in its own ROS domain (DH_BENCH_DOMAIN) on
+Results go to ``--out`` (default: a new time-stamped file under bench/results/; an existing
+file is never overwritten), with /proc/loadavg before and after each run: the machine may
+be shared. Runs in its own ROS domain (DH_BENCH_DOMAIN) on
 loopback.
 """
 
@@ -40,11 +52,58 @@ import yaml
 from benchlib import ROOT, cpu_seconds
 
 from dh_tracker_bringup.graph import process_command, stop_processes
-from dh_tracker_bringup.graph_description import LAYOUTS, processes
+from dh_tracker_bringup.graph_description import LAYOUTS, process_env, processes
 from dh_tracker_common import topics
 from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult
 
-DEFAULT_VARIANTS = "separate:events,separate:single,sim_hardware:events,single:events"
+DEFAULT_VARIANTS = "separate:events,single:events"
+
+
+def per_thread_floor() -> float | None:
+    """Photon samples per second of bench_evaluator's arithmetic floor, one thread (M/s)."""
+    try:
+        import numpy as np
+        from bench_evaluator import floor_call
+    except Exception:
+        return None
+    rng = np.random.default_rng(1)
+    call = floor_call(rng.uniform(1.0, 25.0, 10_000), 2_000_000)
+    best = float("inf")
+    for _ in range(5):
+        t0 = time.perf_counter()
+        call()
+        best = min(best, time.perf_counter() - t0)
+    return 2_000_000 / best * 1e-6
+
+
+def busiest_others(own: set[int], n: int = 4) -> list[str]:
+    """The other processes using the most CPU now (ps), to record beside a number."""
+    try:
+        out = subprocess.run(["ps", "-eo", "pid,ni,pcpu,comm,args", "--sort=-pcpu"],
+                             capture_output=True, text=True, timeout=10).stdout.splitlines()
+    except (OSError, subprocess.SubprocessError):
+        return []
+    rows = []
+    for line in out[1:]:
+        fields = line.split(None, 4)
+        if len(fields) < 4 or int(fields[0]) in own or float(fields[2]) < 5.0:
+            continue
+        rows.append(f"{fields[2]}% nice {fields[1]} {fields[4][:90] if len(fields) > 4 else ''}")
+        if len(rows) >= n:
+            break
+    return rows
+
+
+def reference_episode(seed: int, duration_s: float, diffusion: float) -> dict:
+    """The reference runner's episode (the lockstep graph's, count for count)."""
+    from dh_tracker_sim.core.config import MotionConfig
+    from dh_tracker_tuning.core import EpisodeConfig, run_episodes
+
+    config = EpisodeConfig(duration_s=duration_s,
+                           motion=MotionConfig(diffusion_um2_per_s=diffusion))
+    m = run_episodes(config, [seed], stop_on_loss=False).metrics
+    return {"tracking_time_s": float(m.tracking_time_s[0]), "lost": bool(m.lost[0]),
+            "error_xy_nm": float(m.error_xy_nm[0]), "error_xyz_nm": float(m.error_xyz_nm[0])}
 
 
 def loadavg() -> str:
@@ -52,9 +111,10 @@ def loadavg() -> str:
 
 
 def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
-        py_spy: Path | None, nice: bool = True) -> dict:
+        py_spy: Path | None, nice: bool = True, priority: int = 0, seed: int = 0,
+        diffusion: float = 1.0, extra_params: dict | None = None) -> dict:
     """One episode of one variant; returns its numbers."""
-    tag = f"{layout}_{executor}{'' if nice else '_flat'}_{mode}"
+    tag = f"{layout}_{executor}{'' if nice else '_flat'}_{mode}_p{priority}"
     profile = tmp / tag
     env = dict(os.environ, ROS_DOMAIN_ID=os.environ.get("DH_BENCH_DOMAIN", "91"),
                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", DH_TRACKER_EXECUTOR=executor,
@@ -64,9 +124,13 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
         files.append(str(ROOT / "config/realtime.yaml"))
     override = tmp / f"{tag}.yaml"
     # The whole episode is timed even if the particle is lost (the result still says so).
-    override.write_text(yaml.safe_dump({
-        "instrument": {"ros__parameters": {"episode_duration_s": duration_s}},
-        "supervisor": {"ros__parameters": {"end_episode_on_loss": False}}}))
+    params = {
+        "instrument": {"episode_duration_s": duration_s, "seed": seed,
+                       "diffusion_um2_per_s": diffusion},
+        "supervisor": {"end_episode_on_loss": False}}
+    for node, values in (extra_params or {}).items():
+        params.setdefault(node, {}).update(values)
+    override.write_text(yaml.safe_dump({n: {"ros__parameters": v} for n, v in params.items()}))
     files.append(str(override))
 
     context = rclpy.Context()
@@ -97,8 +161,10 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
     load_before = loadavg()
     logs = {n: open(tmp / f"{tag}_{n}.log", "w") for n in procs}
     for name, proc in procs.items():
-        running[name] = subprocess.Popen(process_command(proc, files, nice=nice), env=env,
+        running[name] = subprocess.Popen(process_command(proc, files, nice=nice),
+                                         env=dict(env, **process_env(proc, priority)),
                                          stdout=logs[name], stderr=subprocess.STDOUT)
+    others = busiest_others({p.pid for p in running.values()} | {os.getpid()})
     instrument = next(n for n, p in procs.items() if any(s.name == "instrument"
                                                          for s in p.nodes))
     spies = []
@@ -129,8 +195,14 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
 
     timings = {f.stem: json.loads(f.read_text()) for f in sorted(profile.glob("*.json"))}
     out: dict = {"layout": layout, "executor": executor, "niceness": nice, "mode": mode,
+                 "realtime_priority": priority, "seed": seed, "diffusion_um2_per_s": diffusion,
                  "simulated_s": duration_s, "processes": list(procs),
-                 "loadavg_before": load_before, "loadavg_after": loadavg()}
+                 "loadavg_before": load_before, "loadavg_after": loadavg(),
+                 "busiest_other_processes": others,
+                 "warnings": sorted({line.split("]: ", 1)[-1][:160]
+                                     for n in procs
+                                     for line in (tmp / f"{tag}_{n}.log").read_text()
+                                     .splitlines() if "WARN" in line})}
     inst = timings.get("instrument", {})
     rate = inst.get("scan_rate_hz")
     if "start" in marks and "end" in marks:
@@ -157,9 +229,18 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
         scans = inst.get("scans_in_episode") or 0
         out["fresh_fraction"] = inst.get("fresh_scans", 0) / max(1, scans - 1)
         out["scans_dropped"] = inst.get("scans_dropped")
+    tracker_cb = timings.get("tracker", {}).get("callbacks", {})
+    reaction = tracker_cb.get("reaction (scan -> command published)")
+    if reaction and reaction.get("n"):
+        out["tracker_reaction_us"] = {k: reaction[k] for k in ("n", "p50_us", "p99_us",
+                                                               "max_us")}
+    age = tracker_cb.get("scan age on arrival (stamp -> callback)")
+    if age and age.get("n"):
+        out["scan_age_at_tracker_us"] = {k: age[k] for k in ("p50_us", "p99_us", "max_us")}
     lat = inst.get("scan_to_state")
     if lat:
-        out["latency_us"] = {k: lat[k] for k in ("n", "p50_us", "p99_us", "max_us")}
+        out["latency_us"] = {k: lat[k] for k in ("n", "p50_us", "p99_us", "p999_us", "max_us")
+                             if k in lat}
         out["latency_us"]["answered_fraction"] = lat["n"] / max(1, inst.get("scans_sent", 1))
     out["callbacks_us"] = {n: t.get("callbacks", {}) for n, t in timings.items()}
     return out
@@ -177,14 +258,23 @@ def summary_line(r: dict) -> str:
     if r["mode"] == "lockstep":
         return f"{head} {r.get('speed_x_realtime') or float('nan'):.2f}x real time, {lat_text}; " \
                f"CPU {cpu}, {r.get('cpu_us_per_scan', float('nan')):.0f} us per scan"
-    return (f"{head} {r.get('scan_rate_hz') or float('nan'):.1f} scans/s, {lat_text}, "
-            f"fresh {100 * r.get('fresh_fraction', 0):.1f}%, dropped {r.get('scans_dropped')}, "
-            f"{'lost' if r.get('episode', {}).get('lost') else 'tracked'}; CPU {cpu}, "
-            f"{r.get('cpu_us_per_scan', float('nan')):.0f} us per scan")
+    ep, ref = r.get("episode", {}), r.get("reference", {})
+    react = r.get("tracker_reaction_us", {})
+    return (f"{head} FIFO {r['realtime_priority']}: tracked {ep.get('tracking_time_s', 0):.2f} s"
+            f" (reference {ref.get('tracking_time_s', float('nan')):.2f} s), E_xy "
+            f"{ep.get('error_xy_nm', float('nan')):.1f} nm (reference "
+            f"{ref.get('error_xy_nm', float('nan')):.1f}); {lat_text}, p99.9 "
+            f"{lat.get('p999_us', float('nan')):.0f}; reaction p50/p99/max "
+            f"{react.get('p50_us', float('nan')):.0f}/{react.get('p99_us', float('nan')):.0f}/"
+            f"{react.get('max_us', float('nan')):.0f} us; "
+            f"{r.get('scan_rate_hz') or float('nan'):.1f} scans/s, "
+            f"fresh {100 * r.get('fresh_fraction', 0):.1f}%, dropped {r.get('scans_dropped')}; "
+            f"CPU {cpu}, {r.get('cpu_us_per_scan', float('nan')):.0f} us per scan")
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--lockstep-s", type=float, default=5.0,
                         help="simulated length of each lockstep episode (0: skip), s")
     parser.add_argument("--realtime-s", type=float, default=60.0,
@@ -194,8 +284,19 @@ def main() -> int:
                              "executors: events, single; flat: every process at nice 0)")
     parser.add_argument("--py-spy", type=Path, help="also record py-spy profiles (raw "
                         "collapsed stacks) of every process of each lockstep run here")
-    parser.add_argument("--out", default=str(ROOT / "bench/results/graph.json"))
+    parser.add_argument("--priorities", default="80,0",
+                        help="SCHED_FIFO priorities of the loop's processes, one run of each "
+                             "variant per priority (0: normal scheduling)")
+    parser.add_argument("--seed", type=int, default=0, help="episode seed")
+    parser.add_argument("--diffusion-um2-per-s", type=float, default=1.0, help="D, um^2/s")
+    parser.add_argument("--out", default=str(ROOT / "bench/results" / time.strftime(
+        "graph_%Y%m%dT%H%M%SZ.json", time.gmtime())),
+                        help="results file (JSON); an existing file is never overwritten")
+    parser.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     args = parser.parse_args()
+    if Path(args.out).exists() and not args.force:
+        parser.error(f"--out {args.out} exists; name another file or pass --force")
+    priorities = [int(p) for p in args.priorities.split(",") if p.strip()]
     variants = [tuple(v.split(":")) for v in args.variants.split(",")]
     for v in variants:
         if not 2 <= len(v) <= 3 or v[0] not in LAYOUTS or v[1] not in ("events", "single") \
@@ -205,15 +306,35 @@ def main() -> int:
     results = {"nproc": os.cpu_count(), "started": time.strftime("%Y-%m-%dT%H:%M:%SZ",
                                                                  time.gmtime()),
                "command": " ".join(sys.argv), "runs": []}
+    floor = per_thread_floor()
+    results["per_thread_floor_msamples_per_s"] = floor
+    print(f"per-thread arithmetic floor: {floor or float('nan'):.1f} M photon samples/s "
+          f"(bench_evaluator's; ~22 on the fast machine, ~12 on the slow one)", flush=True)
+    reference = None
+    if args.realtime_s > 0:
+        reference = reference_episode(args.seed, args.realtime_s, args.diffusion_um2_per_s)
+        results["reference_episode"] = reference
+        print(f"reference runner (lockstep), seed {args.seed}: tracked "
+              f"{reference['tracking_time_s']:.2f} s, E_xy {reference['error_xy_nm']:.1f} nm",
+              flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         for mode, duration in (("lockstep", args.lockstep_s), ("realtime", args.realtime_s)):
             if duration <= 0:
                 continue
-            for layout, executor, *flat in variants:
+            for (layout, executor, *flat), priority in (
+                    (v, p) for v in variants for p in (priorities if mode == "realtime"
+                                                        else [0])):
                 spy = args.py_spy if mode == "lockstep" else None
-                r = run(layout, executor, mode, duration, Path(tmp), spy, nice=not flat)
+                r = run(layout, executor, mode, duration, Path(tmp), spy, nice=not flat,
+                        priority=priority, seed=args.seed, diffusion=args.diffusion_um2_per_s)
+                if mode == "realtime":
+                    r["reference"] = reference
                 results["runs"].append(r)
-                print(summary_line(r), f"[load {r['loadavg_before']}]", flush=True)
+                print(summary_line(r), f"[load {r['loadavg_before']}; beside: "
+                      f"{'; '.join(r['busiest_other_processes'][:2]) or 'nothing'}]",
+                      flush=True)
+                Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+                Path(args.out).write_text(json.dumps(results, indent=1))   # after each run
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(results, indent=1))
     print(f"wrote {args.out}")

@@ -7,11 +7,15 @@ stage:
   ros__parameters:
     clock_mode: realtime
     command_queue_depth: 1
+    command_best_effort: true     # no acknowledgement per command (see tracker below)
 # In real time the loop acts on the newest scan and command only: a backlog of queued ones
 # would be stale by the time it is handled (lockstep has one of each in flight anyway).
 tracker:
   ros__parameters:
     scan_queue_depth: 1
+    # best-effort reader: the loop acts on the newest scan only, so it needs no repeats,
+    # and it saves an acknowledgement (a wake-up of the other process) per scan
+    scan_best_effort: true
     # the loop's delay is about one scan in the `separate` layout on 2 cores
     # (docs/performance.md): the delay-compensated command keeps the correction rate of
     # the undelayed loop (lockstep keeps eq. 8, the reference runner's law)

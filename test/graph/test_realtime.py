@@ -49,7 +49,7 @@ def test_realtime_episode_waits_for_a_closed_loop(graph):
     scan 0 and the particle does not move. Once a tracker runs, the loop closes and the
     episode runs, scan 1 measured at the position commanded from scan 0."""
     graph.listen(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
-    graph.listen(PointStamped, topics.STAGE_COMMAND, topics.LOOP_QOS)
+    graph.listen(PointStamped, topics.STAGE_STATE, topics.STATE_PUBLISHER_QOS)
     graph.start("stage", clock_mode="realtime", command_queue_depth=1)
     graph.start("instrument", clock_mode="realtime", min_scan_subscribers=1,
                 episode_duration_s=1.0, lock_timeout_s=0.05)
@@ -57,15 +57,20 @@ def test_realtime_episode_waits_for_a_closed_loop(graph):
                    "re-sent lock-on scans")
     scans = graph.received(topics.PHOTON_SCAN)
     assert {m.scan_index for m in scans} == {0}
-    assert len({(m.header.stamp.sec, m.header.stamp.nanosec) for m in scans}) == 1
+    stamps = [(m.episode_index, m.header.stamp.sec, m.header.stamp.nanosec) for m in scans]
+    assert len(set(stamps)) == 1, stamps
     graph.start("tracker", scan_queue_depth=1)
     graph.wait_for(lambda: any(m.scan_index > 10 for m in graph.received(topics.PHOTON_SCAN)),
                    30, "the episode's scans")
-    first_command = next(m for m in graph.received(topics.STAGE_COMMAND)
-                         if (m.header.stamp.sec, m.header.stamp.nanosec)
-                         == (scans[0].header.stamp.sec, scans[0].header.stamp.nanosec))
+    # the stage's answer to the lock-on scan (its state history is transient local)
+    stamp0 = (scans[0].header.stamp.sec, scans[0].header.stamp.nanosec)
+    graph.wait_for(lambda: any((m.header.stamp.sec, m.header.stamp.nanosec) == stamp0
+                               for m in graph.received(topics.STAGE_STATE)), 10,
+                   "the state answering the lock-on scan")
+    answer = next(m for m in graph.received(topics.STAGE_STATE)
+                  if (m.header.stamp.sec, m.header.stamp.nanosec) == stamp0)
     scan1 = next(m for m in graph.received(topics.PHOTON_SCAN) if m.scan_index == 1)
-    np.testing.assert_allclose(point_to_nm(scan1.centre), point_to_nm(first_command.point),
+    np.testing.assert_allclose(point_to_nm(scan1.centre), point_to_nm(answer.point),
                                atol=1e-6)
 
 

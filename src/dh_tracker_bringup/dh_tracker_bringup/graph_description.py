@@ -68,18 +68,15 @@ def realtime_priority(clock_mode: str, requested: str | int | None = None) -> in
     return value
 
 
-#: how far below the loop's priority a process off the loop (the supervisor) runs
-OFF_LOOP_PRIORITY_DROP = 10
-
-
 def process_env(proc: ProcessSpec, priority: int) -> dict[str, str]:
     """Environment additions of a process: its SCHED_FIFO priority (read by
     dh_tracker_common.realtime before rclpy.init). A loop process gets ``priority``; one
-    off the loop (the supervisor) gets ``priority - 10``: below every loop process, so it
-    never delays a scan, but above the machine's ordinary work, so on a busy machine it
-    still keeps up with 2 kHz (at nice 10 alone its reader fell behind its QoS depth)."""
-    own = priority if proc.loop or priority <= 0 else max(1, priority - OFF_LOOP_PRIORITY_DROP)
-    return {"DH_TRACKER_REALTIME_PRIORITY": str(own)}
+    off the loop (the supervisor) runs with normal scheduling: every SCHED_FIFO process
+    counts against the kernel's real-time budget (sched_rt_runtime_us, 95 % of each
+    second), and with the supervisor too the graph's FIFO share reached it, so the kernel
+    throttled all of them for the rest of the second (50 ms stalls, docs/performance.md)."""
+    return {"DH_TRACKER_REALTIME_PRIORITY": str(priority if proc.loop else 0)}
+
 
 #: the optional bag recorder (``graph --record DIR``); not part of the launch file's graph
 RECORDER = NodeSpec("dh_tracker_bag", "recorder", "recorder")

@@ -123,14 +123,18 @@ def validate_changes(node: Node, params: Sequence[Param],
     node.add_on_set_parameters_callback(on_set)
 
 
-def queue_qos(depth: int) -> Any:
+def queue_qos(depth: int, best_effort: bool = False) -> Any:
     """topics.LOOP_QOS (reliable, volatile) with another keep-last depth, for a subscriber
-    that wants only the newest messages (depth 1) rather than every one."""
-    from rclpy.qos import QoSProfile
+    that wants only the newest messages (depth 1) rather than every one; ``best_effort``:
+    a best-effort reader (it matches the reliable writer; it sends no acknowledgements,
+    and a sample lost on the way is not repeated, which a loop acting on the newest
+    message only does not need)."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     from .topics import LOOP_QOS
 
-    return QoSProfile(history=LOOP_QOS.history, depth=depth, reliability=LOOP_QOS.reliability,
+    reliability = ReliabilityPolicy.BEST_EFFORT if best_effort else LOOP_QOS.reliability
+    return QoSProfile(history=LOOP_QOS.history, depth=depth, reliability=reliability,
                       durability=LOOP_QOS.durability)
 
 
@@ -211,11 +215,12 @@ class CallbackTiming:
                 return {"n": 0}
             return {"n": int(v.size), "mean_us": float(v.mean()),
                     "p50_us": float(np.percentile(v, 50)),
-                    "p99_us": float(np.percentile(v, 99)), "max_us": float(v.max()),
+                    "p99_us": float(np.percentile(v, 99)),
+                    "p999_us": float(np.percentile(v, 99.9)), "max_us": float(v.max()),
                     "total_s": float(v.sum() * 1e-6)}
 
         out: dict[str, Any] = {"node": self.node_name,
-                               "callbacks": {k: stats(v) for k, v in self._samples.items()}}
+                               "callbacks": {k: stats(v) for k, v in list(self._samples.items())}}
         if self._latency:
             out["scan_to_state"] = stats(self._latency)
         if len(self._sent_at) > 1:
@@ -246,6 +251,25 @@ def make_executor(context: Any = None) -> Any:
         else:
             return EventsExecutor(context=context)
     return SingleThreadedExecutor(context=context)
+
+
+def _time_gc(node: Node) -> None:
+    """Profiling (DH_TRACKER_PROFILE): time every garbage collection of the process, as
+    ``gc collection (gen N)`` in the first node's timings."""
+    timing = getattr(node, "_timing", None)
+    if not isinstance(timing, CallbackTiming) or not timing.enabled:
+        return
+    started: list[int] = [0]
+
+    def on_gc(phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            started[0] = time.perf_counter_ns()
+        else:
+            samples = timing.samples(f"gc collection (gen {info.get('generation')})")
+            if samples is not None:
+                samples.append(time.perf_counter_ns() - started[0])
+
+    gc.callbacks.append(on_gc)
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
@@ -287,14 +311,21 @@ def run_nodes(nodes: Sequence[tuple[Callable[[], Node], Callable[[Node], bool] |
         # garbage collector's generations, so collections during the loop stay short.
         gc.collect()
         gc.freeze()
-        next_check = 0.0
-        while True:
-            executor.spin_once(timeout_sec=0.1)
-            now = time.monotonic()
-            if now >= next_check:   # at most every 20 ms, not after every message
-                next_check = now + 0.02
-                if not rclpy.ok() or (watched and all(done(node) for node, done in watched)):
-                    break
+        # The executor's own loop (C++ for the EventsExecutor) runs until a 20 ms guard
+        # timer sees shutdown or every watched node finished: no Python loop per message.
+        from rclpy.task import Future
+
+        stop = Future()
+
+        def check() -> None:
+            if not stop.done() and (not rclpy.ok() or (
+                    watched and all(done(node) for node, done in watched))):
+                stop.set_result(True)
+
+        created[0].create_timer(0.02, check)
+        _time_gc(created[0])
+        while rclpy.ok() and not stop.done():
+            executor.spin_until_future_complete(stop, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ConfigError, InvalidParameterValueException, ParameterException) as error:

@@ -63,6 +63,9 @@ TRACKER_PARAMS = (
           0.0, 2.0),
     Param("compensation_loop_gain_z", 0.07,
           "a = K J assumed by delay_compensation for z", 0.0, 2.0),
+    Param("scan_best_effort", False,
+          "subscribe photon_scan best-effort (no acknowledgements; real time)",
+          read_only=True),
     Param("scan_queue_depth", 1000,
           "photon_scan messages kept for the tracker (1: always act on the newest scan, "
           "as real time wants; lockstep has one scan in flight)", 1, 100_000, read_only=True),
@@ -115,7 +118,8 @@ class Tracker(Node):
         self._send_estimate = timing.wrap("publish tracker/estimate", self._estimate_pub.publish)
         self.create_subscription(PhotonScan, topics.PHOTON_SCAN,
                                  timing.wrap("on_scan", self._on_scan),
-                                 queue_qos(int(values["scan_queue_depth"])))
+                                 queue_qos(int(values["scan_queue_depth"]),
+                                           bool(values["scan_best_effort"])))
         self.scans_used = 0
         self.scans_dropped = 0
         self._last_command: list[float] | None = None

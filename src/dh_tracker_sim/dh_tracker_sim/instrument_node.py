@@ -26,6 +26,8 @@ reuses its messages; DH_TRACKER_PROFILE=<folder> records per-callback timings
 
 from __future__ import annotations
 
+import threading
+import time
 from array import array
 from collections import deque
 from typing import Any
@@ -120,6 +122,7 @@ class Instrument(Node):
         validate_changes(self, INSTRUMENT_PARAMS, build_config, self._apply)
         self._lockstep = values["clock_mode"] == "lockstep"
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._lock = threading.Lock()   # realtime: the pacing thread vs the executor's
 
         self._scan_pub = self.create_publisher(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
         self._truth_pub = self.create_publisher(PointStamped, topics.GROUND_TRUTH, topics.LOOP_QOS)
@@ -144,6 +147,9 @@ class Instrument(Node):
         # lockstep delay injection: positions answering the last m + 1 scans
         self._delay = int(values["inject_delay_scans"])
         self._delayed: deque[list[float]] = deque(maxlen=self._delay + 1)
+        # profiling: the last real-time scans (index, lateness us, scans of delay, stage nm,
+        # particle nm), for a replay of how an episode was lost
+        self._trace: deque[tuple] | None = deque(maxlen=4000) if timing.enabled else None
         # Messages reused scan after scan (publish copies them); only the fields change.
         self._scan_msg = PhotonScan()
         self._truth_msg = PointStamped()
@@ -164,9 +170,16 @@ class Instrument(Node):
         if self._lockstep:
             self._timer = self.create_timer(0.05, self._lockstep_watchdog, clock=self._steady)
         else:
-            self._timer = self.create_timer(self._scan.period_s,
-                                            timing.wrap("tick", self._realtime_tick),
+            # The timer starts episodes and locks on; a pacing thread of its own (it inherits
+            # the process's SCHED_FIFO) sleeps until each scan's due time and measures it:
+            # a ROS timer's callback comes ~80 us after its time on this machine and more
+            # under load (its own thread, then the executor's), a sleeping thread ~10-50 us.
+            self._go = threading.Event()
+            self._stopping = False
+            self._timer = self.create_timer(0.002, timing.wrap("tick", self._realtime_tick),
                                             clock=self._steady)
+            self._pacer = threading.Thread(target=self._pace, name="scan_pacing", daemon=True)
+            self._pacer.start()
         self.get_logger().info(
             f"instrument ready: {values['clock_mode']}, D={self._motion.diffusion_um2_per_s} "
             f"um^2/s, {self._scan.n_points} points at {self._scan.rate_hz:g} Hz, "
@@ -206,7 +219,7 @@ class Instrument(Node):
         msg.dwell_time = self._scan.dwell_time_s
         msg.header.frame_id = self._truth_msg.header.frame_id = frame
         self._t0_ns = self.get_clock().now().nanoseconds
-        self._t0_steady_ns = self._steady.now().nanoseconds
+        self._t0_steady_ns = time.monotonic_ns()
         self._scan0_stamp_ns = self._t0_ns
         self._delayed.clear()
         self._pending_ns = -1
@@ -245,12 +258,13 @@ class Instrument(Node):
 
     def _on_end_request(self, request: Trigger.Request,
                         response: Trigger.Response) -> Trigger.Response:
-        if not self._running:
-            response.success, response.message = False, "no episode is running"
-            return response
-        response.success = True
-        response.message = f"ended episode {self._episode} at scan {self._k}"
-        self._end_episode()
+        with self._lock:
+            if not self._running:
+                response.success, response.message = False, "no episode is running"
+                return response
+            response.success = True
+            response.message = f"ended episode {self._episode} at scan {self._k}"
+            self._end_episode()
         return response
 
     # -- scans ------------------------------------------------------------------------
@@ -316,20 +330,18 @@ class Instrument(Node):
         self._state_stamp_ns = stamp_ns
         self._timing.answered(stamp_ns)
         if not self._lockstep:
-            now = self._steady.now().nanoseconds
-            self._states.append((now, position, stamp_ns))
-            if self._locking and self._running and stamp_ns == self._scan0_stamp_ns:
-                # The loop is closed: the episode's clock starts now (scan 1 is due now).
-                self._locking = False
-                self._t0_steady_ns = now - self._period_ns
-                self._t0_ns = self.get_clock().now().nanoseconds - self._period_ns
-                self._k = 1
-                self._total_scans += 1
-                # The timer's phase follows the scans' due times (scan k + 1 is due one
-                # period after scan k), so each scan is measured when it is due rather than
-                # up to a period later.
-                self._timer.reset()
-                self._realtime_tick()
+            now = time.monotonic_ns()
+            with self._lock:
+                self._states.append((now, position, stamp_ns))
+                if self._locking and self._running and stamp_ns == self._scan0_stamp_ns:
+                    # The loop is closed: the episode's clock starts now (scan 1 is due now,
+                    # scan k one period after scan k - 1); the pacing thread takes over.
+                    self._locking = False
+                    self._t0_steady_ns = now - self._period_ns
+                    self._t0_ns = self.get_clock().now().nanoseconds - self._period_ns
+                    self._k = 1
+                    self._total_scans += 1
+                    self._go.set()
             return
         if not self._running or stamp_ns != self._pending_ns:
             return
@@ -365,10 +377,14 @@ class Instrument(Node):
                 and self.count_publishers(topics.STAGE_STATE) > 0)
 
     def _realtime_tick(self) -> None:
-        if self._episode < 0 and not self.done and self._graph_ready():
-            self._start_episode()
-        if not self._running:
-            return
+        """Start the first episode once the graph is there; lock each episode on."""
+        with self._lock:
+            if self._episode < 0 and not self.done and self._graph_ready():
+                self._start_episode()
+            if self._running and self._locking:
+                self._lock_on()
+
+    def _lock_on(self) -> None:
         if self._locking:
             if self._k == 0 and self._pending_ns < 0:
                 self.fresh_scans = self.scans_dropped = 0
@@ -377,12 +393,38 @@ class Instrument(Node):
             elif (self._steady.now() - self._sent_at).nanoseconds * 1e-9 \
                     > self._values["lock_timeout_s"]:
                 self._publish_scan()          # its state did not come back: send it again
-            return
+
+    def _pace(self) -> None:
+        """Pacing thread: sleep until the next scan is due, then measure what is due."""
+        period = self._period_ns
+        while not self._stopping:
+            if not self._go.wait(0.1):
+                continue
+            with self._lock:
+                if not self._running or self._locking:
+                    self._go.clear()
+                    continue
+                due_ns = self._t0_steady_ns + self._k * period
+            wait_ns = due_ns - time.monotonic_ns()
+            if wait_ns > 0:
+                time.sleep(wait_ns * 1e-9)     # clock_nanosleep: no busy wait at FIFO
+            with self._lock:
+                if self._stopping:
+                    return
+                if self._running and not self._locking:
+                    try:
+                        self._measure_due()
+                    except Exception:           # shutting down under us
+                        if self._stopping or not self.context.ok():
+                            return
+                        raise
+
+    def _measure_due(self) -> None:
         # Scans k .. due-1 are due by now (scan k at t0 + k T): measure each of them at the
         # stage position valid at its own due time, at most max_catch_up_scans at once; a
         # longer backlog is dropped (and counted).
         period = self._period_ns
-        elapsed = self._steady.now().nanoseconds - self._t0_steady_ns
+        elapsed = time.monotonic_ns() - self._t0_steady_ns
         due = min(elapsed // period + 1, self._n_scans)
         backlog = due - self._k - int(self._values["max_catch_up_scans"])
         if backlog > 0:
@@ -396,17 +438,30 @@ class Instrument(Node):
             self._total_scans += backlog
         episode = self._episode
         while self._running and self._episode == episode and self._k < due:
-            stage, stamp = self._stage_at(self._t0_steady_ns + self._k * period)
+            due_ns = self._t0_steady_ns + self._k * period
+            stage, stamp = self._stage_at(due_ns)
             # _pending_ns still holds the stamp of the previous scan here.
             if stamp == self._pending_ns:
                 self.fresh_scans += 1
+            if self._trace is not None:
+                age = (self._scan_stamp_ns() - stamp) // period if stamp >= 0 else -1
+                self._trace.append((self._k, (time.monotonic_ns() - due_ns) // 1000,
+                                    int(age) - 1, *stage, *self._trajectory[self._k]))
             self._publish_scan(stage)
             self._advance()
 
     def destroy_node(self) -> None:
+        if not self._lockstep:
+            self._stopping = True
+            self._go.set()
+            self._pacer.join(1.0)
         self._timing.write(clock_mode=self._values["clock_mode"],
                            scans_published=self.scans_published, fresh_scans=self.fresh_scans,
-                           scans_in_episode=self._k, scans_dropped=self.scans_dropped)
+                           scans_in_episode=self._k, scans_dropped=self.scans_dropped,
+                           trace_fields=["scan", "late_us", "delay_scans", "stage_x_nm",
+                                         "stage_y_nm", "stage_z_nm", "particle_x_nm",
+                                         "particle_y_nm", "particle_z_nm"],
+                           trace=list(self._trace or ()))
         super().destroy_node()
 
     @property

@@ -54,6 +54,9 @@ STAGE_PARAMS = (
     Param("clock_mode", "lockstep", "answer each command (lockstep) or run on a timer",
           choices=("lockstep", "realtime"), read_only=True),
     Param("frame_id", "stage", "frame of the published state"),
+    Param("command_best_effort", False,
+          "subscribe stage/command best-effort (no acknowledgements; real time)",
+          read_only=True),
     Param("command_queue_depth", 1000,
           "stage/command messages kept for the stage (1: always realise the newest command, "
           "as real time wants; lockstep has one command in flight)", 1, 100_000,
@@ -90,7 +93,8 @@ class Stage(Node):
         self._send_state = timing.wrap("publish stage/state", self._state_pub.publish)
         self.create_subscription(PointStamped, topics.STAGE_COMMAND,
                                  timing.wrap("on_command", self._on_command),
-                                 queue_qos(int(values["command_queue_depth"])))
+                                 queue_qos(int(values["command_queue_depth"]),
+                                           bool(values["command_best_effort"])))
         self._lockstep = values["clock_mode"] == "lockstep"
         if not self._lockstep:
             self._timer = self.create_timer(self._period_s, timing.wrap("tick", self._tick),
