@@ -161,7 +161,8 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
     load_before = loadavg()
     logs = {n: open(tmp / f"{tag}_{n}.log", "w") for n in procs}
     for name, proc in procs.items():
-        running[name] = subprocess.Popen(process_command(proc, files, nice=nice),
+        running[name] = subprocess.Popen(process_command(proc, files,
+                                                         nice=nice and priority == 0),
                                          env=dict(env, **process_env(proc, priority)),
                                          stdout=logs[name], stderr=subprocess.STDOUT)
     others = busiest_others({p.pid for p in running.values()} | {os.getpid()})
@@ -272,6 +273,40 @@ def summary_line(r: dict) -> str:
             f"CPU {cpu}, {r.get('cpu_us_per_scan', float('nan')):.0f} us per scan")
 
 
+def replay(profile: Path, gamma_nm: float = 500.0, window_s: float = 0.05,
+           every: int = 5) -> int:
+    """Print the last ``window_s`` before the loss from an instrument's profile (the scan
+    trace DH_TRACKER_PROFILE=<folder> makes it keep): per scan its lateness, the delay of
+    the stage state it was measured at (in scans; 0 = fresh), the particle, the scan
+    centre (the stage) and the error; the stage position of the next scans is where the
+    commands put it."""
+    import numpy as np
+
+    data = json.loads((profile / "instrument.json").read_text())
+    trace = np.array(data.get("trace") or [], dtype=float)
+    if not trace.size:
+        print(f"{profile}/instrument.json has no scan trace", file=sys.stderr)
+        return 1
+    error = trace[:, 3:6] - trace[:, 6:9]
+    dist = np.linalg.norm(error, axis=1)
+    over = np.flatnonzero(dist > gamma_nm)
+    end = int(over[0]) if over.size else len(trace) - 1
+    start = max(0, end - int(round(window_s * 2000)))
+    print(f"{'scan':>6} {'late us':>7} {'delay':>5} {'particle x y z (nm)':>24} "
+          f"{'scan centre x y z (nm)':>24} {'error xyz':>9}")
+    for i in list(range(start, end, every)) + [end]:
+        k, late, delay = trace[i, :3]
+        print(f"{int(k):6d} {late:7.0f} {int(delay):5d} "
+              f"{trace[i, 6]:8.0f}{trace[i, 7]:8.0f}{trace[i, 8]:8.0f} "
+              f"{trace[i, 3]:8.0f}{trace[i, 4]:8.0f}{trace[i, 5]:8.0f} {dist[i]:9.0f}")
+    window = trace[start:end + 1]
+    print(f"last {len(window)} scans: delay (scans) p50 {np.median(window[:, 2]):.0f}, max "
+          f"{window[:, 2].max():.0f}; lateness p50 {np.median(window[:, 1]):.0f} us, max "
+          f"{window[:, 1].max():.0f} us; "
+          + (f"lost at scan {int(trace[end, 0])}" if over.size else "not lost in the trace"))
+    return 0
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -293,7 +328,12 @@ def main() -> int:
         "graph_%Y%m%dT%H%M%SZ.json", time.gmtime())),
                         help="results file (JSON); an existing file is never overwritten")
     parser.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    parser.add_argument("--replay", type=Path, metavar="PROFILE_DIR",
+                        help="only print the last 50 ms before the loss from a run made "
+                             "with DH_TRACKER_PROFILE=PROFILE_DIR, and exit")
     args = parser.parse_args()
+    if args.replay is not None:
+        return replay(args.replay)
     if Path(args.out).exists() and not args.force:
         parser.error(f"--out {args.out} exists; name another file or pass --force")
     priorities = [int(p) for p in args.priorities.split(",") if p.strip()]

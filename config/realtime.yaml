@@ -20,8 +20,17 @@ tracker:
     # (docs/performance.md): the delay-compensated command keeps the correction rate of
     # the undelayed loop (lockstep keeps eq. 8, the reference runner's law)
     delay_compensation: true
+    # gains for that delay (lockstep with inject_delay_scans: 1, 16 seeds x 60 s, D = 1:
+    # 3 of 16 lost with these, 7 of 16 with the paper's 2 / 2 / 62.19; 1 of 16 undelayed)
+    k1_nm_per_count: 3.0
+    k2_nm_per_count: 3.0
+    k3_nm_per_rad: 100.0
+    compensation_loop_gain_xy: 0.36    # a = K J: 0.24 per 2 nm/count, 0.07 per 62.19 nm/rad
+    compensation_loop_gain_z: 0.113
 # In real time the supervisor regenerates the ground truth from the episode's seed: the
 # instrument then skips a 2 kHz publish nobody else needs (a recorder still gets it).
 supervisor:
   ros__parameters:
     truth_from_seed: true
+    # it needs every scan; on a loaded machine it may fall seconds behind the 2 kHz loop
+    scan_queue_depth: 20000

@@ -13,7 +13,13 @@ from pathlib import Path
 import pytest
 
 from dh_tracker_bringup import graph
-from dh_tracker_bringup.graph_description import LAYOUTS, params_files, processes
+from dh_tracker_bringup.graph_description import (
+    LAYOUTS,
+    params_files,
+    process_env,
+    processes,
+    realtime_priority,
+)
 
 LAUNCH_FILE = (Path(__file__).resolve().parents[2]
                / "src/dh_tracker_bringup/launch/tracker.launch.py")
@@ -80,8 +86,21 @@ def _as_command(node: _Recorded) -> list[str]:
 def test_launch_file_starts_what_the_graph_command_starts(launch_stubs, layout, mode):
     nodes = _launch({"layout": layout, "clock_mode": mode})
     files = params_files(mode)
-    expected = [graph.process_command(p, files) for p in processes(layout)]
+    priority = realtime_priority(mode)
+    expected = [graph.process_command(p, files, nice=priority == 0) for p in processes(layout)]
     assert [_as_command(n) for n in nodes] == expected
+    # and the same real-time priority (SCHED_FIFO for the loop's processes in real time)
+    assert [n.kwargs["additional_env"] for n in nodes] == [process_env(p, priority)
+                                                          for p in processes(layout)]
+
+
+def test_launch_argument_sets_the_realtime_priority(launch_stubs):
+    nodes = _launch({"clock_mode": "realtime", "realtime_priority": "30"})
+    by_exe = {n.kwargs["executable"]: n.kwargs["additional_env"] for n in nodes}
+    assert by_exe["tracker"] == {"DH_TRACKER_REALTIME_PRIORITY": "30"}
+    assert by_exe["supervisor"] == {"DH_TRACKER_REALTIME_PRIORITY": "0"}
+    off = _launch({"clock_mode": "realtime", "realtime_priority": "0"})
+    assert {n.kwargs["additional_env"]["DH_TRACKER_REALTIME_PRIORITY"] for n in off} == {"0"}
 
 
 def test_launch_file_without_sim_hardware_and_with_a_params_file(launch_stubs, tmp_path):

@@ -46,13 +46,14 @@ def test_stage_applies_each_command_on_arrival(graph):
 
 def test_realtime_episode_waits_for_a_closed_loop(graph):
     """Without a tracker no stage state answers the lock-on scan: the instrument re-sends
-    scan 0 and the particle does not move. Once a tracker runs, the loop closes and the
-    episode runs, scan 1 measured at the position commanded from scan 0."""
+    scan 0 and the particle does not move. Once a tracker runs, the loop closes, scan 0 is
+    measured lock_on_scans times, and the episode runs, scan 1 measured at the position
+    commanded from the last lock-on scan."""
     graph.listen(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
     graph.listen(PointStamped, topics.STAGE_STATE, topics.STATE_PUBLISHER_QOS)
     graph.start("stage", clock_mode="realtime", command_queue_depth=1)
     graph.start("instrument", clock_mode="realtime", min_scan_subscribers=1,
-                episode_duration_s=1.0, lock_timeout_s=0.05)
+                episode_duration_s=1.0, lock_timeout_s=0.05, lock_on_scans=5)
     graph.wait_for(lambda: len(graph.received(topics.PHOTON_SCAN)) >= 3, 30,
                    "re-sent lock-on scans")
     scans = graph.received(topics.PHOTON_SCAN)
@@ -67,8 +68,8 @@ def test_realtime_episode_waits_for_a_closed_loop(graph):
     graph.wait_for(lambda: any((m.header.stamp.sec, m.header.stamp.nanosec) == stamp0
                                for m in graph.received(topics.STAGE_STATE)), 10,
                    "the state answering the lock-on scan")
-    answer = next(m for m in graph.received(topics.STAGE_STATE)
-                  if (m.header.stamp.sec, m.header.stamp.nanosec) == stamp0)
+    answer = [m for m in graph.received(topics.STAGE_STATE)
+              if (m.header.stamp.sec, m.header.stamp.nanosec) == stamp0][-1]
     scan1 = next(m for m in graph.received(topics.PHOTON_SCAN) if m.scan_index == 1)
     np.testing.assert_allclose(point_to_nm(scan1.centre), point_to_nm(answer.point),
                                atol=1e-6)

@@ -206,7 +206,10 @@ def main(argv: list[str] | None = None) -> int:
             graph.start("recorder", node_command(RECORDER, rec_files))
         instrument_proc = None
         for proc in processes(args.layout, sim_hardware=not args.no_sim_hardware):
-            graph.start(proc.name, process_command(proc, files), process_env(proc, priority))
+            # With the loop on SCHED_FIFO the supervisor's niceness would only make it
+            # yield to the machine's other work, not to the loop: nice 0 then.
+            graph.start(proc.name, process_command(proc, files, nice=priority == 0),
+                        process_env(proc, priority))
             if any(n.name == "instrument" for n in proc.nodes):
                 instrument_proc = proc.name
         while True:

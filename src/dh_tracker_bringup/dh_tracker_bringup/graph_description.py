@@ -68,6 +68,10 @@ def realtime_priority(clock_mode: str, requested: str | int | None = None) -> in
     return value
 
 
+#: SCHED_FIFO priority of a process off the loop (the supervisor) while the loop is FIFO
+OFF_LOOP_PRIORITY = 0
+
+
 def process_env(proc: ProcessSpec, priority: int) -> dict[str, str]:
     """Environment additions of a process: its SCHED_FIFO priority (read by
     dh_tracker_common.realtime before rclpy.init). A loop process gets ``priority``; one
@@ -75,7 +79,8 @@ def process_env(proc: ProcessSpec, priority: int) -> dict[str, str]:
     counts against the kernel's real-time budget (sched_rt_runtime_us, 95 % of each
     second), and with the supervisor too the graph's FIFO share reached it, so the kernel
     throttled all of them for the rest of the second (50 ms stalls, docs/performance.md)."""
-    return {"DH_TRACKER_REALTIME_PRIORITY": str(priority if proc.loop else 0)}
+    return {"DH_TRACKER_REALTIME_PRIORITY": str(priority if proc.loop or priority <= 0
+                                                else OFF_LOOP_PRIORITY)}
 
 
 #: the optional bag recorder (``graph --record DIR``); not part of the launch file's graph

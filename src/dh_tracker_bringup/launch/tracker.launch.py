@@ -36,7 +36,7 @@ def _nodes(context):
     return [
         Node(package=proc.package, executable=proc.executable, name=proc.remap_node_name,
              arguments=proc.arguments, parameters=files, output="screen",
-             prefix=" ".join(proc.prefix) or None,
+             prefix=(" ".join(proc.prefix) or None) if priority == 0 else None,
              additional_env=process_env(proc, priority))
         for proc in processes(layout, sim_hardware=sim)
     ]

@@ -5,10 +5,11 @@ Clock modes (``clock_mode``):
 * ``lockstep``: the instrument is the clock master. It publishes /clock, the particle's
   ground truth and scan k, then waits for the stage state answering scan k (its stamp is
   scan k's stamp) before it measures scan k+1. Deterministic at any machine speed.
-* ``realtime``: an episode starts by *locking on*: scan 0 is published and the instrument
-  waits (re-sending it every ``lock_timeout_s``) until the stage state answering it comes
-  back, so the loop instrument -> tracker -> stage -> instrument is closed before the
-  particle moves, as a real instrument locks on before it tracks. From then on scan k is
+* ``realtime``: an episode starts by *locking on*: scan 0 (the particle at its start) is
+  published and measured again each time the stage state answering it comes back (re-sent
+  every ``lock_timeout_s`` while none comes), ``lock_on_scans`` times, so the loop
+  instrument -> tracker -> stage -> instrument is closed and warm before the particle
+  moves, as a real instrument locks on before it tracks. From then on scan k is
   due at t_lock + (k - 1) T (T = 1 / rate_hz) and is stamped with that time, as a
   hardware photon counter would produce it. Each scan is measured at the stage position
   that was valid at its due time (the last stage state that had arrived by then: the
@@ -91,6 +92,9 @@ INSTRUMENT_PARAMS = (
     Param("lock_timeout_s", 0.1,
           "realtime: re-send the lock-on scan if its stage state has not come back, s",
           1e-3, 60.0),
+    Param("lock_on_scans", 50,
+          "realtime: round trips of the lock-on scan before the episode's clock starts (the "
+          "particle is held meanwhile; they warm up every process of the loop)", 1, 100_000),
     Param("inject_delay_scans", 0,
           "lockstep: measure scan k+1 at the stage position answering scan k - m (a loop "
           "delay of m extra scans, for testing delay-tolerant control)", 0, 10_000),
@@ -144,6 +148,7 @@ class Instrument(Node):
         self._states: deque[tuple[int, list[float], int]] = deque(maxlen=1024)
         self._locking = False          # realtime: waiting for the lock-on round trip
         self._scan0_stamp_ns = -1
+        self._lock_answers = 0          # realtime: lock-on round trips so far
         # lockstep delay injection: positions answering the last m + 1 scans
         self._delay = int(values["inject_delay_scans"])
         self._delayed: deque[list[float]] = deque(maxlen=self._delay + 1)
@@ -223,6 +228,7 @@ class Instrument(Node):
         self._scan0_stamp_ns = self._t0_ns
         self._delayed.clear()
         self._pending_ns = -1
+        self._lock_answers = 0
         self._running = True
         self._locking = not self._lockstep
         self._publish_event(EpisodeEvent.EVENT_START)
@@ -334,6 +340,10 @@ class Instrument(Node):
             with self._lock:
                 self._states.append((now, position, stamp_ns))
                 if self._locking and self._running and stamp_ns == self._scan0_stamp_ns:
+                    self._lock_answers += 1
+                    if self._lock_answers < int(self._values["lock_on_scans"]):
+                        self._publish_scan()    # lock on again, at the stage's new position
+                        return
                     # The loop is closed: the episode's clock starts now (scan 1 is due now,
                     # scan k one period after scan k - 1); the pacing thread takes over.
                     self._locking = False

@@ -10,7 +10,9 @@ With ``truth_from_seed`` (config/realtime.yaml) it does not subscribe to the gro
 it regenerates the particle's trajectory from the episode's seed, D and duration (the
 start event) and its start (scan 0's centre: each episode starts with the particle at the
 scan centre), the same counter-based draws as the instrument's. That saves the instrument
-a 2 kHz publish and the supervisor a second wake-up per scan in real time.
+a 2 kHz publish and the supervisor a second wake-up per scan in real time. It then also
+accounts the scans in batches, every 10 ms (MetricsAccumulator.add_scans: a loss is found
+at most 10 ms later), so the per-scan work is receiving the scan and keeping four numbers.
 
 Scans that never arrive (dropped by a real-time instrument that fell behind) are skipped
 and reported in one warning per episode.
@@ -28,7 +30,14 @@ from std_srvs.srv import Trigger
 
 from dh_tracker_common import topics
 from dh_tracker_common.core.validation import check_range
-from dh_tracker_common.params import CallbackTiming, Param, declare, run_node, validate_changes
+from dh_tracker_common.params import (
+    CallbackTiming,
+    Param,
+    declare,
+    queue_qos,
+    run_node,
+    validate_changes,
+)
 from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult, PhotonScan
 
 from .core.metrics import MetricsAccumulator
@@ -41,6 +50,10 @@ SUPERVISOR_PARAMS = (
     Param("end_episode_on_loss", True, "ask the instrument to end an episode once it is lost"),
     Param("rate_hz", 2000.0, "scan rate of the instrument, Hz", 1.0, 1e5, read_only=True),
     Param("background_counts", 1.0, "N_B, to report the signal count rate per lobe", 0.0, 50.0),
+    Param("scan_queue_depth", 1000,
+          "photon_scan messages kept for the supervisor while it is busy (it needs every "
+          "one; in real time on a loaded machine it may fall seconds behind)", 1, 1_000_000,
+          read_only=True),
     Param("truth_from_seed", False,
           "regenerate the ground truth from the episode's seed instead of subscribing to "
           "particle/ground_truth", read_only=True),
@@ -69,6 +82,10 @@ class _Episode:
     #: truth_from_seed: scans that came before the trajectory was known
     waiting: list[tuple[int, tuple[float, float, float], int, int]] = field(
         default_factory=list)
+    #: index of the first scan beyond gamma (the loss), once lost
+    lost_at: int | None = None
+    #: truth_from_seed: the centre of scan 0, where the particle starts
+    first_centre: tuple[float, float, float] | None = None
 
 
 
@@ -88,7 +105,8 @@ class Supervisor(Node):
                                                  topics.EVENTS_QOS)
         self._timing = timing = CallbackTiming.from_env(self.get_name())
         self.create_subscription(PhotonScan, topics.PHOTON_SCAN,
-                                 timing.wrap("on_scan", self._on_scan), topics.LOOP_QOS)
+                                 timing.wrap("on_scan", self._on_scan),
+                                 queue_qos(int(self._values["scan_queue_depth"])))
         self._truth_from_seed = bool(self._values["truth_from_seed"])
         if not self._truth_from_seed:
             self.create_subscription(PointStamped, topics.GROUND_TRUTH,
@@ -96,6 +114,8 @@ class Supervisor(Node):
         self.create_subscription(EpisodeEvent, topics.EPISODE_EVENT, self._on_event,
                                  topics.EVENTS_QOS)
         self._end_client = self.create_client(Trigger, topics.END_EPISODE_SERVICE)
+        if self._truth_from_seed:
+            self.create_timer(0.01, self._account_batches)
         # Scans and ground truth arrive on separate topics: pair them by stamp, then account
         # them in scan order per episode, whatever order the messages came in.
         # Only what the metrics need is kept: positions in nm, total counts, points.
@@ -126,7 +146,7 @@ class Supervisor(Node):
         timer.cancel()
         self.destroy_timer(timer)
         episode = self._episode(index)
-        if episode.published:
+        if episode.published or not self.context.ok():
             return
         while episode.pending:
             first = min(episode.pending)
@@ -162,14 +182,40 @@ class Supervisor(Node):
             return
         if episode.trajectory is None:
             episode.waiting.append((scan, centre, total, n))
-            self._replay_waiting(index)
+            if scan == 0 and episode.first_centre is None:
+                episode.first_centre = centre
+                self._replay_waiting(index)
             return
         if scan >= episode.trajectory.shape[0] or scan < episode.next_scan:
             return
         px, py, pz = episode.trajectory[scan]
         cx, cy, cz = centre
-        episode.pending[scan] = (np.array([cx - px, cy - py, cz - pz]), total, n)
-        self._advance(index)
+        episode.pending[scan] = ((cx - px, cy - py, cz - pz), total, n)   # type: ignore[assignment]
+
+    def _account_batches(self) -> None:
+        """truth_from_seed: account every episode's consecutive pending scans at once."""
+        for index, episode in list(self._episodes.items()):
+            if episode.published or episode.start is None or not episode.pending:
+                continue
+            if len(episode.pending) > self.MAX_PENDING and episode.next_scan not in \
+                    episode.pending:
+                self._advance(index)             # reports and skips the gap
+            errors, totals = [], []
+            while episode.next_scan in episode.pending:
+                error, total, episode.n_points = episode.pending.pop(episode.next_scan)
+                errors.append(error)
+                totals.append(total)
+                episode.next_scan += 1
+            tracked = int(episode.acc.tracked[0])
+            if errors and not episode.acc.add_scans(np.array(errors), np.array(totals)):
+                episode.lost_at = episode.next_scan - len(errors) + int(
+                    episode.acc.tracked[0]) - tracked
+                if self._values["end_episode_on_loss"]:
+                    self._publish(episode, None)
+                    if self._end_client.service_is_ready():
+                        self._end_client.call_async(Trigger.Request())
+                    continue
+            self._advance(index)
 
     def _replay_waiting(self, index: int) -> None:
         """truth_from_seed: build the trajectory once the start event and scan 0 are here,
@@ -177,14 +223,13 @@ class Supervisor(Node):
         episode = self._episode(index)
         if not self._truth_from_seed or episode.trajectory is not None or episode.start is None:
             return
-        first = [w for w in episode.waiting if w[0] == 0]
-        if not first:
+        if episode.first_centre is None:
             return
         start = episode.start
         steps = max(1, int(round(start.duration * self._values["rate_hz"])))
         episode.trajectory = brownian_trajectory_nm(
             int(start.seed), steps, start.diffusion_coefficient * 1e12,
-            1.0 / self._values["rate_hz"], start_nm=np.array(first[0][1]))
+            1.0 / self._values["rate_hz"], start_nm=np.array(episode.first_centre))
         waiting, episode.waiting = episode.waiting, []
         for scan, centre, total, n in waiting:
             self._scan_from_seed(index, scan, centre, total, n)
@@ -203,7 +248,8 @@ class Supervisor(Node):
         episode = self._episode(index)
         if episode.published or episode.start is None:
             return
-        if episode.pending and len(episode.pending) > self.MAX_PENDING:
+        if episode.pending and len(episode.pending) > self.MAX_PENDING \
+                and episode.next_scan not in episode.pending:
             # A scan never arrived (a reader too slow for its QoS depth): skip the gap
             # rather than wait for it forever, and say so.
             first = min(episode.pending)
@@ -216,7 +262,10 @@ class Supervisor(Node):
         while episode.next_scan in episode.pending:
             error, total, episode.n_points = episode.pending.pop(episode.next_scan)
             episode.next_scan += 1
-            alive = episode.acc.add(error[None, :], np.array([total]))
+            was_alive = bool(episode.acc.alive[0])
+            alive = episode.acc.add(np.asarray(error, dtype=float)[None, :], np.array([total]))
+            if was_alive and not alive[0]:
+                episode.lost_at = episode.next_scan - 1
             if not alive[0] and self._values["end_episode_on_loss"]:
                 self._publish(episode, None)
                 if self._end_client.service_is_ready():
@@ -235,10 +284,17 @@ class Supervisor(Node):
         assert episode is not None
         m = state.acc.result(1.0 / self._values["rate_hz"], state.n_points,
                              self._values["background_counts"])
+        tracking_time = float(m.tracking_time_s[0])
+        if state.missed:
+            # Scans that never arrived are not in the sums; the tracking time is the time
+            # until the loss (or the episode's end), as the scan indices say.
+            scans = state.lost_at if state.lost_at is not None else max(
+                state.next_scan, state.expected_scans or 0)
+            tracking_time = scans / self._values["rate_hz"]
         result = EpisodeResult(
             episode_index=episode.episode_index, seed=episode.seed,
             diffusion_coefficient=episode.diffusion_coefficient, duration=episode.duration,
-            tracking_time=float(m.tracking_time_s[0]), lost=bool(m.lost[0]),
+            tracking_time=tracking_time, lost=bool(m.lost[0]),
             scans=int(m.tracked_scans[0]),
             error_xy=_nan_m(m.error_xy_nm[0]), error_xyz=_nan_m(m.error_xyz_nm[0]),
             mae=[_nan_m(v) for v in m.mae_nm[0]],

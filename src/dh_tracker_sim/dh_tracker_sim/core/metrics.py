@@ -87,6 +87,33 @@ class MetricsAccumulator:
         self._sum_counts += np.where(w, np.asarray(total_counts, dtype=float), 0.0)
         return self.alive
 
+    def add_scans(self, error_nm: ArrayLike, total_counts: ArrayLike) -> bool:
+        """Account S consecutive scans of a single-row accumulator at once (what S calls
+        of :meth:`add` do, the sums in numpy's order: equal to ~1e-15 relative); returns
+        whether the row is still tracked.
+
+        Args:
+            error_nm: x_s - x_p of each scan, shape ``(S, 3)``, nm.
+            total_counts: total counts of each scan, shape ``(S,)``.
+        """
+        if self.alive.shape != (1,):
+            raise ValueError("add_scans needs an accumulator of one row")
+        if not self.alive[0]:
+            return False
+        error = np.asarray(error_nm, dtype=float).reshape(-1, 3)
+        xy = np.hypot(error[:, 0], error[:, 1])
+        xyz = np.sqrt(xy**2 + error[:, 2] ** 2)
+        beyond = np.flatnonzero(~(xyz <= self.gamma_nm))
+        n = int(beyond[0]) if beyond.size else error.shape[0]
+        if beyond.size:
+            self.alive[0] = False
+        self.tracked[0] += n
+        self._sum_xy[0] += xy[:n].sum()
+        self._sum_xyz[0] += xyz[:n].sum()
+        self._sum_abs[0] += np.abs(error[:n]).sum(axis=0)
+        self._sum_counts[0] += np.asarray(total_counts, dtype=float)[:n].sum()
+        return bool(self.alive[0])
+
     def result(self, period_s: float, n_points: ArrayLike,
                background_counts: ArrayLike) -> EpisodeMetrics:
         """Metrics of the episodes so far."""
