@@ -149,6 +149,9 @@ class Instrument(Node):
         self._locking = False          # realtime: waiting for the lock-on round trip
         self._scan0_stamp_ns = -1
         self._lock_answers = 0          # realtime: lock-on round trips so far
+        # realtime: (episode, scan, stage position, counts) of the next scan, measured as
+        # soon as the stage state it will be measured at arrived before its due time
+        self._pre: tuple | None = None
         # lockstep delay injection: positions answering the last m + 1 scans
         self._delay = int(values["inject_delay_scans"])
         self._delayed: deque[list[float]] = deque(maxlen=self._delay + 1)
@@ -300,7 +303,13 @@ class Instrument(Node):
         if stage is None:
             stage = self._delayed[0] if self._delay and self._delayed else self._stage_nm
         msg = self._scan_msg
-        msg.counts = array("I", self._measure(self._seed, self._k, stage, particle))
+        pre = self._pre
+        if pre is not None and pre[0] == self._episode and pre[1] == self._k \
+                and pre[2] is stage:
+            msg.counts = pre[3]        # measured when this stage state arrived (below)
+        else:
+            msg.counts = array("I", self._measure(self._seed, self._k, stage, particle))
+        self._pre = None
         msg.scan_index = self._k
         centre = msg.centre
         centre.x, centre.y, centre.z = stage[0] / 1e9, stage[1] / 1e9, stage[2] / 1e9
@@ -352,6 +361,13 @@ class Instrument(Node):
                     self._k = 1
                     self._total_scans += 1
                     self._go.set()
+                elif self._running and not self._locking and self._k < self._n_scans \
+                        and now < self._t0_steady_ns + self._k * self._period_ns:
+                    # This state is the position valid at the next scan's due time (unless
+                    # another arrives first): measure that scan now, off the critical path.
+                    k = self._k
+                    self._pre = (self._episode, k, position, array("I", self._measure(
+                        self._seed, k, position, self._trajectory[k])))
             return
         if not self._running or stamp_ns != self._pending_ns:
             return
