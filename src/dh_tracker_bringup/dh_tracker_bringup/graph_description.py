@@ -20,9 +20,10 @@ import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-__all__ = ["CLOCK_MODES", "DEFAULT_LAYOUT", "GRAPH", "LAYOUTS", "RECORDER", "NodeSpec",
-           "ProcessSpec", "check_graph_params", "config_dir", "declared_parameters",
-           "params_files", "processes"]
+__all__ = ["CLOCK_MODES", "DEFAULT_LAYOUT", "DEFAULT_REALTIME_PRIORITY", "GRAPH", "LAYOUTS",
+           "RECORDER", "NodeSpec", "ProcessSpec", "check_graph_params", "config_dir",
+           "declared_parameters", "params_files", "process_env", "processes",
+           "realtime_priority"]
 
 CLOCK_MODES = ("lockstep", "realtime")
 
@@ -38,14 +39,51 @@ class NodeSpec:
     #: niceness of its process: the supervisor only listens, so it yields the CPU to the
     #: loop's nodes (on 2 cores its wake-ups otherwise delay the tracker and stage)
     nice: int = 0
+    #: on the scan -> command -> state loop: runs SCHED_FIFO in real time (realtime_priority)
+    loop: bool = True
 
 
 GRAPH = (
     NodeSpec("dh_tracker_sim", "instrument", "instrument", hardware=True),
     NodeSpec("dh_tracker_sim", "stage", "stage", hardware=True),
     NodeSpec("dh_tracker_control", "tracker", "tracker"),
-    NodeSpec("dh_tracker_sim", "supervisor", "supervisor", nice=10),
+    NodeSpec("dh_tracker_sim", "supervisor", "supervisor", nice=10, loop=False),
 )
+
+#: SCHED_FIFO priority of the loop's processes in real time unless told otherwise
+#: (``graph --realtime-priority``, launch ``realtime_priority:=``); 0 in lockstep
+DEFAULT_REALTIME_PRIORITY = 80
+
+
+def realtime_priority(clock_mode: str, requested: str | int | None = None) -> int:
+    """The SCHED_FIFO priority of the loop processes: ``requested`` (an int, or ``auto`` /
+    None / '' for the default: DEFAULT_REALTIME_PRIORITY in real time, 0 in lockstep).
+
+    Raises:
+        ValueError: for a priority outside 0-99 or text that is not a number.
+    """
+    if requested is None or str(requested).strip() in ("", "auto"):
+        return DEFAULT_REALTIME_PRIORITY if clock_mode == "realtime" else 0
+    value = int(requested)
+    if not 0 <= value <= 99:
+        raise ValueError(f"realtime_priority = {value}; expected 0 (off) to 99")
+    return value
+
+
+#: SCHED_FIFO priority of a process off the loop (the supervisor) while the loop is FIFO
+OFF_LOOP_PRIORITY = 0
+
+
+def process_env(proc: ProcessSpec, priority: int) -> dict[str, str]:
+    """Environment additions of a process: its SCHED_FIFO priority (read by
+    dh_tracker_common.realtime before rclpy.init). A loop process gets ``priority``; one
+    off the loop (the supervisor) runs with normal scheduling: every SCHED_FIFO process
+    counts against the kernel's real-time budget (sched_rt_runtime_us, 95 % of each
+    second), and with the supervisor too the graph's FIFO share reached it, so the kernel
+    throttled all of them for the rest of the second (50 ms stalls, docs/performance.md)."""
+    return {"DH_TRACKER_REALTIME_PRIORITY": str(priority if proc.loop or priority <= 0
+                                                else OFF_LOOP_PRIORITY)}
+
 
 #: the optional bag recorder (``graph --record DIR``); not part of the launch file's graph
 RECORDER = NodeSpec("dh_tracker_bag", "recorder", "recorder")
@@ -73,6 +111,11 @@ class ProcessSpec:
     def arguments(self) -> list[str]:
         """Arguments before ``--ros-args``: the container's node names."""
         return [] if len(self.nodes) == 1 else [n.name for n in self.nodes]
+
+    @property
+    def loop(self) -> bool:
+        """Whether a node of the loop runs in it (it then gets the real-time priority)."""
+        return any(n.loop for n in self.nodes)
 
     @property
     def nice(self) -> int:

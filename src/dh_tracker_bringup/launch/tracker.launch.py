@@ -1,5 +1,6 @@
 """ros2 launch dh_tracker_bringup tracker.launch.py [clock_mode:=realtime] [use_sim_hardware:=false]
                                                     [layout:=sim_hardware] [params_file:=FILE]
+                                                    [realtime_priority:=80]
 
 Starts the nodes of dh_tracker_bringup.graph_description.GRAPH with the installed params
 files, one process per node or grouped in containers as the layout says
@@ -11,6 +12,10 @@ Like the ``graph`` command, the launch ends when the process holding the instrum
 handler emits launch's Shutdown event, which stops the other nodes with SIGINT. The params
 files are checked first: a YAML error or a parameter a node does not declare stops the
 launch with one line naming the file, line and the closest declared name.
+
+realtime_priority is the SCHED_FIFO priority of the loop's processes (auto: 80 in real
+time, 0 in lockstep; 0: normal scheduling; one warning and normal scheduling where the
+system does not permit it).
 """
 
 from launch import LaunchDescription
@@ -25,7 +30,9 @@ from dh_tracker_bringup.graph_description import (
     LAYOUTS,
     check_graph_params,
     params_files,
+    process_env,
     processes,
+    realtime_priority,
 )
 
 
@@ -46,12 +53,15 @@ def _nodes(context):
     problem = check_graph_params(files, [n for p in procs for n in p.nodes])
     if problem:
         raise RuntimeError(problem)
+    priority = realtime_priority(mode, LaunchConfiguration("realtime_priority").perform(context))
     actions = []
     for proc in procs:
         # A container hosts several nodes under their own names: no name remapping for it.
         node = Node(package=proc.package, executable=proc.executable,
                     name=proc.remap_node_name, arguments=proc.arguments, parameters=files,
-                    output="screen", prefix=" ".join(proc.prefix) or None)
+                    output="screen",
+                    prefix=(" ".join(proc.prefix) or None) if priority == 0 else None,
+                    additional_env=process_env(proc, priority))
         actions.append(node)
         if any(n.name == "instrument" for n in proc.nodes):
             actions.append(RegisterEventHandler(OnProcessExit(target_action=node,
@@ -68,6 +78,9 @@ def generate_launch_description():
         DeclareLaunchArgument("layout", default_value=DEFAULT_LAYOUT,
                               description="which nodes share a process: "
                                           + ", ".join(LAYOUTS)),
+        DeclareLaunchArgument("realtime_priority", default_value="auto",
+                              description="SCHED_FIFO priority of the loop processes "
+                                          "(auto: 80 in realtime, 0 in lockstep; 0: off)"),
         DeclareLaunchArgument("params_file", default_value="",
                               description="extra params file loaded after the defaults"),
         OpaqueFunction(function=_nodes),

@@ -37,7 +37,8 @@ from .core.validation import ConfigError
 
 __all__ = ["M_PER_NM", "CallbackTiming", "Param", "StopSignals", "check_overrides",
            "checked_params_files", "declare", "init_ros", "make_executor", "queue_qos",
-           "run_node", "run_nodes", "spin_once_or_stop", "validate_changes"]
+           "run_node", "run_nodes", "spin_once_or_stop", "spin_until_or_stop",
+           "validate_changes"]
 
 #: environment variable naming a folder: nodes then write per-callback timings there
 PROFILE_ENV = "DH_TRACKER_PROFILE"
@@ -141,14 +142,18 @@ def validate_changes(node: Node, params: Sequence[Param],
     node.add_on_set_parameters_callback(on_set)
 
 
-def queue_qos(depth: int) -> Any:
+def queue_qos(depth: int, best_effort: bool = False) -> Any:
     """topics.LOOP_QOS (reliable, volatile) with another keep-last depth, for a subscriber
-    that wants only the newest messages (depth 1) rather than every one."""
-    from rclpy.qos import QoSProfile
+    that wants only the newest messages (depth 1) rather than every one; ``best_effort``:
+    a best-effort reader (it matches the reliable writer; it sends no acknowledgements,
+    and a sample lost on the way is not repeated, which a loop acting on the newest
+    message only does not need)."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     from .topics import LOOP_QOS
 
-    return QoSProfile(history=LOOP_QOS.history, depth=depth, reliability=LOOP_QOS.reliability,
+    reliability = ReliabilityPolicy.BEST_EFFORT if best_effort else LOOP_QOS.reliability
+    return QoSProfile(history=LOOP_QOS.history, depth=depth, reliability=reliability,
                       durability=LOOP_QOS.durability)
 
 
@@ -195,6 +200,12 @@ class CallbackTiming:
 
         return timed
 
+    def samples(self, name: str) -> array | None:
+        """An array to append durations (ns) of ``name`` to by hand, or None when disabled."""
+        if self.folder is None:
+            return None
+        return self._samples.setdefault(name, array("q"))
+
     def sent(self, stamp_ns: int) -> None:
         """A scan with this stamp is being published now."""
         if self.folder is not None:
@@ -223,11 +234,12 @@ class CallbackTiming:
                 return {"n": 0}
             return {"n": int(v.size), "mean_us": float(v.mean()),
                     "p50_us": float(np.percentile(v, 50)),
-                    "p99_us": float(np.percentile(v, 99)), "max_us": float(v.max()),
+                    "p99_us": float(np.percentile(v, 99)),
+                    "p999_us": float(np.percentile(v, 99.9)), "max_us": float(v.max()),
                     "total_s": float(v.sum() * 1e-6)}
 
         out: dict[str, Any] = {"node": self.node_name,
-                               "callbacks": {k: stats(v) for k, v in self._samples.items()}}
+                               "callbacks": {k: stats(v) for k, v in list(self._samples.items())}}
         if self._latency:
             out["scan_to_state"] = stats(self._latency)
         if len(self._sent_at) > 1:
@@ -338,14 +350,14 @@ def init_ros(args: Sequence[str] | None) -> tuple[list[str], list[Any], StopSign
     return argv, files, StopSignals()
 
 
-def spin_once_or_stop(executor: Any, timeout_sec: float) -> bool:
-    """``executor.spin_once``; False once the context has been shut down (also when that
-    happened during the call and made a callback fail), so the caller stops spinning."""
+def _unless_shut_down(spin: Callable[[], object]) -> bool:
+    """Run ``spin``; False once the context has been shut down (also when that happened
+    during the call and made a callback fail), so the caller stops spinning."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
     try:
-        executor.spin_once(timeout_sec=timeout_sec)
+        spin()
     except ExternalShutdownException:
         return False
     except Exception:
@@ -353,6 +365,37 @@ def spin_once_or_stop(executor: Any, timeout_sec: float) -> bool:
             raise
         return False
     return rclpy.ok()
+
+
+def spin_until_or_stop(executor: Any, future: Any, timeout_sec: float) -> bool:
+    """``executor.spin_until_future_complete``; False once the context is shut down."""
+    return _unless_shut_down(
+        lambda: executor.spin_until_future_complete(future, timeout_sec=timeout_sec))
+
+
+def spin_once_or_stop(executor: Any, timeout_sec: float) -> bool:
+    """``executor.spin_once``; False once the context has been shut down (also when that
+    happened during the call and made a callback fail), so the caller stops spinning."""
+    return _unless_shut_down(lambda: executor.spin_once(timeout_sec=timeout_sec))
+
+
+def _time_gc(node: Node) -> None:
+    """Profiling (DH_TRACKER_PROFILE): time every garbage collection of the process, as
+    ``gc collection (gen N)`` in the first node's timings."""
+    timing = getattr(node, "_timing", None)
+    if not isinstance(timing, CallbackTiming) or not timing.enabled:
+        return
+    started: list[int] = [0]
+
+    def on_gc(phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            started[0] = time.perf_counter_ns()
+        else:
+            samples = timing.samples(f"gc collection (gen {info.get('generation')})")
+            if samples is not None:
+                samples.append(time.perf_counter_ns() - started[0])
+
+    gc.callbacks.append(on_gc)
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
@@ -376,6 +419,11 @@ def run_nodes(nodes: Sequence[tuple[Callable[[], Node], Callable[[Node], bool] |
     import rclpy
     from rclpy.exceptions import InvalidParameterValueException, ParameterException
 
+    # SCHED_FIFO / affinity / mlockall when DH_TRACKER_REALTIME_PRIORITY asks for it, before
+    # rclpy.init so that the DDS threads inherit it (one warning if refused).
+    from .realtime import configure_process
+
+    configure_process(name=os.path.basename(sys.argv[0]))
     argv, files, stop = init_ros(args)
     created: list[Node] = []
     try:
@@ -391,15 +439,23 @@ def run_nodes(nodes: Sequence[tuple[Callable[[], Node], Callable[[Node], bool] |
         # garbage collector's generations, so collections during the loop stay short.
         gc.collect()
         gc.freeze()
-        next_check = 0.0
-        while not stop.received:
-            if not spin_once_or_stop(executor, 0.1):
+        # The executor's own loop (C++ for the EventsExecutor) runs until a 20 ms guard
+        # timer sees a stop signal, shutdown or every watched node finished: no Python loop
+        # per message (the signal flag is read there and between spins).
+        from rclpy.task import Future
+
+        finished = Future()
+
+        def check() -> None:
+            if not finished.done() and (stop.received or not rclpy.ok() or (
+                    watched and all(done(node) for node, done in watched))):
+                finished.set_result(True)
+
+        created[0].create_timer(0.02, check)
+        _time_gc(created[0])
+        while not stop.received and not finished.done():
+            if not spin_until_or_stop(executor, finished, 0.1):
                 break
-            now = time.monotonic()
-            if now >= next_check:   # at most every 20 ms, not after every message
-                next_check = now + 0.02
-                if watched and all(done(node) for node, done in watched):
-                    break
     except KeyboardInterrupt:
         pass
     except (ConfigError, InvalidParameterValueException, ParameterException) as error:

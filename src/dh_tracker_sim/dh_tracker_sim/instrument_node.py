@@ -5,12 +5,20 @@ Clock modes (``clock_mode``):
 * ``lockstep``: the instrument is the clock master. It publishes /clock, the particle's
   ground truth and scan k, then waits for the stage state answering scan k (its stamp is
   scan k's stamp) before it measures scan k+1. Deterministic at any machine speed.
-* ``realtime``: scan k is due at t0 + k T (T = 1 / rate_hz) and is stamped with that time,
-  as a hardware photon counter would produce it; a timer at rate_hz measures every scan that
-  is due at the latest stage state. A late timer (a busy machine) is caught up at once, so
-  the scan rate stays rate_hz on average; a backlog of more than ``max_catch_up_scans`` is
-  dropped and counted. The fraction of scans built on the state answering the previous
-  scan is counted as "fresh".
+* ``realtime``: an episode starts by *locking on*: scan 0 (the particle at its start) is
+  published and measured again each time the stage state answering it comes back (re-sent
+  every ``lock_timeout_s`` while none comes), ``lock_on_scans`` times, so the loop
+  instrument -> tracker -> stage -> instrument is closed and warm before the particle
+  moves, as a real instrument locks on before it tracks. From then on scan k is
+  due at t_lock + (k - 1) T (T = 1 / rate_hz) and is stamped with that time, as a
+  hardware photon counter would produce it. Each scan is measured at the stage position
+  that was valid at its due time (the last stage state that had arrived by then: the
+  instrument keeps the recent states with their arrival times), never at a later one, so
+  a late timer tick (a busy machine) publishes the scans that are due late but does not
+  invent physics: the particle and the stage are where they were at each due time. A
+  backlog of more than ``max_catch_up_scans`` is dropped and counted (one warning per
+  episode). The fraction of scans built on the state answering the previous scan is
+  counted as "fresh". ``particle/ground_truth`` is built only while someone subscribes.
 
 Per-scan work avoids numpy's per-call overhead (core.instrument.SingleScanMeasurer) and
 reuses its messages; DH_TRACKER_PROFILE=<folder> records per-callback timings
@@ -19,7 +27,10 @@ reuses its messages; DH_TRACKER_PROFILE=<folder> records per-callback timings
 
 from __future__ import annotations
 
+import threading
+import time
 from array import array
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -79,9 +90,18 @@ INSTRUMENT_PARAMS = (
     Param("progress_period_s", 10.0,
           "lockstep: log the episode's progress this often (wall time), s (0: never)",
           0.0, 86400.0),
-    Param("max_catch_up_scans", 20,
+    Param("max_catch_up_scans", 200,
           "realtime: scans a late timer measures at once; a larger backlog is dropped",
           1, 100_000),
+    Param("lock_timeout_s", 0.1,
+          "realtime: re-send the lock-on scan if its stage state has not come back, s",
+          1e-3, 60.0),
+    Param("lock_on_scans", 50,
+          "realtime: round trips of the lock-on scan before the episode's clock starts (the "
+          "particle is held meanwhile; they warm up every process of the loop)", 1, 100_000),
+    Param("inject_delay_scans", 0,
+          "lockstep: measure scan k+1 at the stage position answering scan k - m (a loop "
+          "delay of m extra scans, for testing delay-tolerant control)", 0, 10_000),
 )
 
 
@@ -114,6 +134,7 @@ class Instrument(Node):
         validate_changes(self, INSTRUMENT_PARAMS, build_config, self._apply)
         self._lockstep = values["clock_mode"] == "lockstep"
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._lock = threading.Lock()   # realtime: the pacing thread vs the executor's
 
         self._scan_pub = self.create_publisher(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
         self._truth_pub = self.create_publisher(PointStamped, topics.GROUND_TRUTH, topics.LOOP_QOS)
@@ -134,6 +155,21 @@ class Instrument(Node):
 
         self._stage_nm = [0.0, 0.0, 0.0]
         self._state_stamp_ns = -1
+        # realtime: recent stage states (arrival steady ns, position nm, stamp ns), so each
+        # scan is measured at the position valid at its due time
+        self._states: deque[tuple[int, list[float], int]] = deque(maxlen=1024)
+        self._locking = False          # realtime: waiting for the lock-on round trip
+        self._scan0_stamp_ns = -1
+        self._lock_answers = 0          # realtime: lock-on round trips so far
+        # realtime: (episode, scan, stage position, counts) of the next scan, measured as
+        # soon as the stage state it will be measured at arrived before its due time
+        self._pre: tuple | None = None
+        # lockstep delay injection: positions answering the last m + 1 scans
+        self._delay = int(values["inject_delay_scans"])
+        self._delayed: deque[list[float]] = deque(maxlen=self._delay + 1)
+        # profiling: the last real-time scans (index, lateness us, scans of delay, stage nm,
+        # particle nm), for a replay of how an episode was lost
+        self._trace: deque[tuple] | None = deque(maxlen=4000) if timing.enabled else None
         # Messages reused scan after scan (publish copies them); only the fields change.
         self._scan_msg = PhotonScan()
         self._truth_msg = PointStamped()
@@ -155,9 +191,16 @@ class Instrument(Node):
         if self._lockstep:
             self._timer = self.create_timer(0.05, self._lockstep_watchdog, clock=self._steady)
         else:
-            self._timer = self.create_timer(self._scan.period_s,
-                                            timing.wrap("tick", self._realtime_tick),
+            # The timer starts episodes and locks on; a pacing thread of its own (it inherits
+            # the process's SCHED_FIFO) sleeps until each scan's due time and measures it:
+            # a ROS timer's callback comes ~80 us after its time on this machine and more
+            # under load (its own thread, then the executor's), a sleeping thread ~10-50 us.
+            self._go = threading.Event()
+            self._stopping = False
+            self._timer = self.create_timer(0.002, timing.wrap("tick", self._realtime_tick),
                                             clock=self._steady)
+            self._pacer = threading.Thread(target=self._pace, name="scan_pacing", daemon=True)
+            self._pacer.start()
         self.get_logger().info(
             f"instrument ready: {values['clock_mode']}, D={self._motion.diffusion_um2_per_s} "
             f"um^2/s, {self._scan.n_points} points at {self._scan.rate_hz:g} Hz, "
@@ -197,8 +240,14 @@ class Instrument(Node):
         msg.dwell_time = self._scan.dwell_time_s
         msg.header.frame_id = self._truth_msg.header.frame_id = frame
         self._t0_ns = self.get_clock().now().nanoseconds
-        self._t0_steady_ns = self._progress_ns = self._steady.now().nanoseconds
+        # steady (CLOCK_MONOTONIC) time, the same base as self._steady
+        self._t0_steady_ns = self._progress_ns = time.monotonic_ns()
+        self._scan0_stamp_ns = self._t0_ns
+        self._delayed.clear()
+        self._pending_ns = -1
+        self._lock_answers = 0
         self._running = True
+        self._locking = not self._lockstep
         self._publish_event(EpisodeEvent.EVENT_START)
         self.get_logger().info(f"episode {self._episode} started (seed {self._seed}, "
                                f"{self._n_scans} scans)")
@@ -208,6 +257,10 @@ class Instrument(Node):
         self._publish_event(EpisodeEvent.EVENT_END)
         fresh = (f", {self.fresh_scans} of {max(self._k - 1, 0)} scans on the state answering "
                  f"the previous scan, {self.scans_dropped} dropped" if not self._lockstep else "")
+        if self.scans_dropped:
+            self.get_logger().warn(f"episode {self._episode}: {self.scans_dropped} scans were "
+                                   "dropped (the instrument fell more than max_catch_up_scans "
+                                   "behind); they never reach the tracker or the supervisor")
         self.get_logger().info(f"episode {self._episode} ended after {self._k} scans{fresh}")
         episodes = int(self._values["episodes"])
         if episodes and self._episode + 1 >= episodes:
@@ -228,28 +281,49 @@ class Instrument(Node):
 
     def _on_end_request(self, request: Trigger.Request,
                         response: Trigger.Response) -> Trigger.Response:
-        if not self._running:
-            response.success, response.message = False, "no episode is running"
-            return response
-        response.success = True
-        response.message = f"ended episode {self._episode} at scan {self._k}"
-        self._end_episode()
+        with self._lock:
+            if not self._running:
+                response.success, response.message = False, "no episode is running"
+                return response
+            response.success = True
+            response.message = f"ended episode {self._episode} at scan {self._k}"
+            self._end_episode()
         return response
 
     # -- scans ------------------------------------------------------------------------
     def _scan_stamp_ns(self) -> int:
         if self._lockstep:
             return self._total_scans * self._period_ns
+        if self._k == 0:
+            return self._scan0_stamp_ns                  # the lock-on scan
         return self._t0_ns + self._k * self._period_ns   # when scan k is due
 
-    def _publish_scan(self) -> None:
-        """Measure and publish scan k at the current stage position."""
+    def _stage_at(self, due_steady_ns: int) -> tuple[list[float], int]:
+        """realtime: the stage position (and its stamp) valid at a scan's due time: the
+        last state that had arrived by then (the latest one if none is that old)."""
+        states = self._states
+        if not states:
+            return self._stage_nm, self._state_stamp_ns
+        for arrived, position, stamp in reversed(states):
+            if arrived <= due_steady_ns:
+                return position, stamp
+        return states[0][1], states[0][2]
+
+    def _publish_scan(self, stage: list[float] | None = None) -> None:
+        """Measure and publish scan k at ``stage`` (default: the current stage position)."""
         stamp_ns = self._scan_stamp_ns()
         sec, nanosec = divmod(stamp_ns, 1_000_000_000)
         particle = self._trajectory[self._k]
-        stage = self._stage_nm
+        if stage is None:
+            stage = self._delayed[0] if self._delay and self._delayed else self._stage_nm
         msg = self._scan_msg
-        msg.counts = array("I", self._measure(self._seed, self._k, stage, particle))
+        pre = self._pre
+        if pre is not None and pre[0] == self._episode and pre[1] == self._k \
+                and pre[2] is stage:
+            msg.counts = pre[3]        # measured when this stage state arrived (below)
+        else:
+            msg.counts = array("I", self._measure(self._seed, self._k, stage, particle))
+        self._pre = None
         msg.scan_index = self._k
         centre = msg.centre
         centre.x, centre.y, centre.z = stage[0] / 1e9, stage[1] / 1e9, stage[2] / 1e9
@@ -257,11 +331,12 @@ class Instrument(Node):
         # The scan first: it is on the loop's critical path; truth and clock are not.
         self._timing.sent(stamp_ns)
         self._send_scan(msg)
-        truth = self._truth_msg
-        point = truth.point
-        point.x, point.y, point.z = particle[0] / 1e9, particle[1] / 1e9, particle[2] / 1e9
-        truth.header.stamp.sec, truth.header.stamp.nanosec = sec, nanosec
-        self._send_truth(truth)
+        if self._lockstep or self._truth_pub.get_subscription_count():
+            truth = self._truth_msg
+            point = truth.point
+            point.x, point.y, point.z = particle[0] / 1e9, particle[1] / 1e9, particle[2] / 1e9
+            truth.header.stamp.sec, truth.header.stamp.nanosec = sec, nanosec
+            self._send_truth(truth)
         if self._clock_pub is not None and self._clock_pub.get_subscription_count():
             clock = self._clock_msg.clock
             clock.sec, clock.nanosec = sec, nanosec
@@ -294,11 +369,38 @@ class Instrument(Node):
         stamp = msg.header.stamp
         stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
         point = msg.point
-        self._stage_nm = [point.x * 1e9, point.y * 1e9, point.z * 1e9]
+        self._stage_nm = position = [point.x * 1e9, point.y * 1e9, point.z * 1e9]
         self._state_stamp_ns = stamp_ns
         self._timing.answered(stamp_ns)
-        if not self._lockstep or not self._running or stamp_ns != self._pending_ns:
+        if not self._lockstep:
+            now = time.monotonic_ns()
+            with self._lock:
+                self._states.append((now, position, stamp_ns))
+                if self._locking and self._running and stamp_ns == self._scan0_stamp_ns:
+                    self._lock_answers += 1
+                    if self._lock_answers < int(self._values["lock_on_scans"]):
+                        self._publish_scan()    # lock on again, at the stage's new position
+                        return
+                    # The loop is closed: the episode's clock starts now (scan 1 is due now,
+                    # scan k one period after scan k - 1); the pacing thread takes over.
+                    self._locking = False
+                    self._t0_steady_ns = now - self._period_ns
+                    self._t0_ns = self.get_clock().now().nanoseconds - self._period_ns
+                    self._k = 1
+                    self._total_scans += 1
+                    self._go.set()
+                elif self._running and not self._locking and self._k < self._n_scans \
+                        and now < self._t0_steady_ns + self._k * self._period_ns:
+                    # This state is the position valid at the next scan's due time (unless
+                    # another arrives first): measure that scan now, off the critical path.
+                    k = self._k
+                    self._pre = (self._episode, k, position, array("I", self._measure(
+                        self._seed, k, position, self._trajectory[k])))
             return
+        if not self._running or stamp_ns != self._pending_ns:
+            return
+        if self._delay:
+            self._delayed.append(position)
         self._pending_ns = -1
         self._advance()
         if self._running:
@@ -322,38 +424,98 @@ class Instrument(Node):
             return True
         wanted = int(self._values["min_scan_subscribers"])
         return (self.count_subscribers(topics.PHOTON_SCAN) >= wanted
-                and self.count_subscribers(topics.GROUND_TRUTH) >= min(wanted, 1)
+                # lockstep: the supervisor pairs scans with the ground truth; in real time
+                # it may regenerate the truth from the seed (truth_from_seed)
+                and (not self._lockstep
+                     or self.count_subscribers(topics.GROUND_TRUTH) >= min(wanted, 1))
                 and self.count_publishers(topics.STAGE_STATE) > 0)
 
     def _realtime_tick(self) -> None:
-        if self._episode < 0 and not self.done and self._graph_ready():
-            self._start_episode()
-            self.fresh_scans = self.scans_dropped = 0
-        if not self._running:
-            return
-        # Scans k .. due-1 are due by now (scan k at t0 + k T): measure them all, at most
-        # max_catch_up_scans at once; a longer backlog is dropped (and counted).
-        elapsed = self._steady.now().nanoseconds - self._t0_steady_ns
-        due = min(elapsed // self._period_ns + 1, self._n_scans)
+        """Start the first episode once the graph is there; lock each episode on."""
+        with self._lock:
+            if self._episode < 0 and not self.done and self._graph_ready():
+                self._start_episode()
+            if self._running and self._locking:
+                self._lock_on()
+
+    def _lock_on(self) -> None:
+        if self._locking:
+            if self._k == 0 and self._pending_ns < 0:
+                self.fresh_scans = self.scans_dropped = 0
+                self._states.clear()
+                self._publish_scan()          # the lock-on scan, at the current position
+            elif (self._steady.now() - self._sent_at).nanoseconds * 1e-9 \
+                    > self._values["lock_timeout_s"]:
+                self._publish_scan()          # its state did not come back: send it again
+
+    def _pace(self) -> None:
+        """Pacing thread: sleep until the next scan is due, then measure what is due."""
+        period = self._period_ns
+        while not self._stopping:
+            if not self._go.wait(0.1):
+                continue
+            with self._lock:
+                if not self._running or self._locking:
+                    self._go.clear()
+                    continue
+                due_ns = self._t0_steady_ns + self._k * period
+            wait_ns = due_ns - time.monotonic_ns()
+            if wait_ns > 0:
+                time.sleep(wait_ns * 1e-9)     # clock_nanosleep: no busy wait at FIFO
+            with self._lock:
+                if self._stopping:
+                    return
+                if self._running and not self._locking:
+                    try:
+                        self._measure_due()
+                    except Exception:           # shutting down under us
+                        if self._stopping or not self.context.ok():
+                            return
+                        raise
+
+    def _measure_due(self) -> None:
+        # Scans k .. due-1 are due by now (scan k at t0 + k T): measure each of them at the
+        # stage position valid at its own due time, at most max_catch_up_scans at once; a
+        # longer backlog is dropped (and counted).
+        period = self._period_ns
+        elapsed = time.monotonic_ns() - self._t0_steady_ns
+        due = min(elapsed // period + 1, self._n_scans)
         backlog = due - self._k - int(self._values["max_catch_up_scans"])
         if backlog > 0:
+            if not self.scans_dropped:
+                self.get_logger().warn(
+                    f"episode {self._episode}: the instrument fell {backlog} scans behind at "
+                    f"scan {self._k} and dropped them (more are counted, reported at the "
+                    "episode's end)")
             self.scans_dropped += backlog
             self._k += backlog
             self._total_scans += backlog
         episode = self._episode
         while self._running and self._episode == episode and self._k < due:
-            if self._k == 0:
-                self.fresh_scans = self.scans_dropped = 0
+            due_ns = self._t0_steady_ns + self._k * period
+            stage, stamp = self._stage_at(due_ns)
             # _pending_ns still holds the stamp of the previous scan here.
-            if self._k > 0 and self._state_stamp_ns == self._pending_ns:
+            if stamp == self._pending_ns:
                 self.fresh_scans += 1
-            self._publish_scan()
+            if self._trace is not None:
+                age = (self._scan_stamp_ns() - stamp) // period if stamp >= 0 else -1
+                self._trace.append((self._k, (time.monotonic_ns() - due_ns) // 1000,
+                                    int(age) - 1, *stage, *self._trajectory[self._k]))
+            self._publish_scan(stage)
             self._advance()
 
     def destroy_node(self) -> None:
+        if not self._lockstep:
+            self._stopping = True
+            self._go.set()
+            self._pacer.join(1.0)
         self._timing.write(clock_mode=self._values["clock_mode"],
                            scans_published=self.scans_published, fresh_scans=self.fresh_scans,
-                           scans_in_episode=self._k, scans_dropped=self.scans_dropped)
+                           scans_in_episode=self._k, scans_dropped=self.scans_dropped,
+                           trace_fields=["scan", "late_us", "delay_scans", "stage_x_nm",
+                                         "stage_y_nm", "stage_z_nm", "particle_x_nm",
+                                         "particle_y_nm", "particle_z_nm"],
+                           trace=list(self._trace or ()))
         super().destroy_node()
 
     @property
