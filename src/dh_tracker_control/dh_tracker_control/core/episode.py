@@ -26,6 +26,7 @@ from dh_tracker_sim.core.physics import brownian_trajectory_nm, scan_angles_rad,
 from dh_tracker_sim.core.validation import check_range
 
 from .metrics import EpisodeMetrics, MetricsAccumulator
+from .ml_tracker import MlSettings, MlTracker, PsfModel
 from .tracker import ControllerConfig, estimate, next_command_nm
 
 __all__ = ["EpisodeBatch", "EpisodeConfig", "EpisodeTrace", "n_scans", "run_episodes"]
@@ -98,6 +99,18 @@ def episode_trajectories_nm(config: EpisodeConfig, seeds: NDArray[np.uint64],
     return particle
 
 
+def ml_for_episode(config: EpisodeConfig, batch: int) -> MlTracker:
+    """The ML filter of an episode: its model calibrated to the episode's PSF (G, R, sigma,
+    k_theta, N_B) and its motion model to the episode's D and scan period."""
+    psf, ctrl = config.psf, config.controller
+    model = PsfModel(max(psf.peak_counts, 1e-9), psf.lobe_radius_nm, psf.lobe_sigma_nm,
+                     psf.rotation_rad_per_nm, max(psf.background_counts, 1e-9))
+    settings = MlSettings(config.motion.diffusion_um2_per_s, config.scan.period_s,
+                          ctrl.ml_iterations, ctrl.ml_max_step_nm, ctrl.ml_initial_sigma_nm,
+                          ctrl.ml_velocity_gain)
+    return MlTracker(batch, model, settings)
+
+
 def run_episodes(
     config: EpisodeConfig,
     seeds: ArrayLike,
@@ -129,6 +142,10 @@ def run_episodes(
     lag_xy, lag_z = config.stage.lag_factors(period)
     ctrl = config.controller
     stage = particle[:, 0].copy() * 0.0   # the stage starts at the origin, on the particle
+    ml = ml_for_episode(config, batch) if ctrl.estimator == "ml" else None
+    if ml is not None:
+        off_x = config.scan.scan_radius_nm * np.cos(angles)
+        off_y = config.scan.scan_radius_nm * np.sin(angles)
     acc = MetricsAccumulator(batch, config.gamma_nm)
     if record:
         rec = {
@@ -142,7 +159,10 @@ def run_episodes(
         x_p = particle[:, k]
         counts = measure_scan(seeds, k, stage, x_p, config.psf, config.scan)
         est = estimate(counts, angles, ctrl.min_peak_separation_rad)
-        command = next_command_nm(stage, est, ctrl)
+        if ml is None:
+            command = next_command_nm(stage, est, ctrl)
+        else:
+            command = ml.command_nm(stage, counts, off_x, off_y)
         alive = acc.add(stage - x_p, est.total)
         if record:
             rec["stage_nm"][:, k] = stage

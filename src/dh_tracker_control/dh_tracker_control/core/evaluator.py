@@ -584,6 +584,8 @@ def evaluate_batch(
     if fused:
         return _evaluate_fused(theta, base, seeds, particle, live, tables, steps, lag_xy,
                                lag_z, stop_on_loss, drop_lost, threads)
+    if base.controller.estimator != "halves":
+        return _evaluate_rows_reference(theta, configs, seeds, particle, stop_on_loss)
     index = np.arange(n_max, dtype=np.uint64)
     seed_col = seeds[:, None]
 
@@ -653,6 +655,30 @@ def _check_threads(threads: int | None) -> int | None:
     return int(threads)
 
 
+def _ml_params(base: EpisodeConfig) -> NDArray[np.float64] | None:
+    """The fused kernel's ML settings (None for the paper's estimator)."""
+    ctrl = base.controller
+    if ctrl.estimator != "ml":
+        return None
+    q = 2.0 * base.motion.diffusion_um2_per_s * 1e6 * base.scan.period_s
+    return np.array([ctrl.ml_iterations, ctrl.ml_max_step_nm, ctrl.ml_initial_sigma_nm**2, q,
+                     ctrl.ml_velocity_gain], dtype=float)
+
+
+def _evaluate_rows_reference(theta: Array, configs: list[EpisodeConfig], seeds,
+                             particle: Array, stop_on_loss: bool) -> BatchEvaluation:
+    """The numpy path for estimators the vectorised loop lacks: run_episodes per Theta."""
+    from .episode import run_episodes
+
+    parts = [run_episodes(c, seeds, trajectories_nm=particle, stop_on_loss=stop_on_loss).metrics
+             for c in configs]
+    fields = {f.name: np.concatenate([getattr(m, f.name) for m in parts])
+              for f in dataclasses.fields(EpisodeMetrics)}
+    steps = n_scans(configs[0])
+    return BatchEvaluation(theta=theta, seeds=seeds, metrics=EpisodeMetrics(**fields),
+                           scans_run=steps, scan_steps=-1, photon_samples=-1)
+
+
 def _evaluate_fused(theta: Array, base: EpisodeConfig, seeds: NDArray[np.uint64],
                     particle: Array, rows: _LiveRows, tables: ScanTables, steps: int,
                     lag_xy: float, lag_z: float, stop_on_loss: bool, drop_lost: bool,
@@ -670,7 +696,8 @@ def _evaluate_fused(theta: Array, base: EpisodeConfig, seeds: NDArray[np.uint64]
             rotation_rad_per_nm=psf.rotation_rad_per_nm,
             background_counts=psf.background_counts, lag_xy=lag_xy, lag_z=lag_z,
             travel_xy_nm=base.stage.travel_xy_nm, travel_z_nm=base.stage.travel_z_nm,
-            gamma_nm=base.gamma_nm, steps=steps, min_scans=min_scans, threads=threads)
+            gamma_nm=base.gamma_nm, steps=steps, min_scans=min_scans, threads=threads,
+            ml_params=_ml_params(base))
 
     if drop_lost:
         # Each row stops at its loss; the numpy loop ends when the last row is lost.

@@ -209,6 +209,302 @@ def _run_row(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_
     scans_out[b] = scans
 
 
+@numba.njit(cache=True, inline="always")
+def _inv3(m, out):
+    """Inverse of a 3x3 matrix by the adjugate (out may be m)."""
+    c00 = m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]
+    c01 = m[1, 2] * m[2, 0] - m[1, 0] * m[2, 2]
+    c02 = m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]
+    c10 = m[0, 2] * m[2, 1] - m[0, 1] * m[2, 2]
+    c11 = m[0, 0] * m[2, 2] - m[0, 2] * m[2, 0]
+    c12 = m[0, 1] * m[2, 0] - m[0, 0] * m[2, 1]
+    c20 = m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]
+    c21 = m[0, 2] * m[1, 0] - m[0, 0] * m[1, 2]
+    c22 = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
+    inv_det = 1.0 / (m[0, 0] * c00 + m[0, 1] * c01 + m[0, 2] * c02)
+    out[0, 0] = c00 * inv_det
+    out[0, 1] = c10 * inv_det
+    out[0, 2] = c20 * inv_det
+    out[1, 0] = c01 * inv_det
+    out[1, 1] = c11 * inv_det
+    out[1, 2] = c21 * inv_det
+    out[2, 0] = c02 * inv_det
+    out[2, 1] = c12 * inv_det
+    out[2, 2] = c22 * inv_det
+
+
+@numba.njit(cache=True, nogil=True)
+def _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
+             table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation,
+             background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma, steps,
+             min_scans, tracked_out, alive_out, sums_out, scans_out, rate, counts, ml_par, qx, qy):
+    e = row_episode[b]
+    n = n_row[b]
+    t = table_index[b]
+    g_peak = peak[b]
+    radius = lobe[b]
+    k1 = gains[b, 0]
+    k2 = gains[b, 1]
+    k3 = gains[b, 2]
+    neg_rot = -rotation
+    seed_prefix = _mix(_mix(np.uint64(seeds[e])) ^ _PHOTONS)
+    # The stage starts at the origin as particle[:, 0] * 0.0 (keeping the zero's sign).
+    sx = particle[e, 0, 0] * 0.0
+    sy = particle[e, 0, 1] * 0.0
+    sz = particle[e, 0, 2] * 0.0
+    alive = True
+    tracked = 0
+    sum_xy = 0.0
+    sum_xyz = 0.0
+    sum_ax = 0.0
+    sum_ay = 0.0
+    sum_az = 0.0
+    sum_counts = 0.0
+    scans = 0
+    iterations = int(ml_par[0])
+    max_step = ml_par[1]
+    init_var = ml_par[2]
+    q_var = ml_par[3]
+    v_gain = ml_par[4]
+    for i in range(n):
+        qx[i] = off_x[b, i]
+        qy[i] = off_y[b, i]
+    # Filter state: particle estimate (stage frame), posterior covariance, drift per scan.
+    first_scan = True
+    hx = 0.0
+    hy = 0.0
+    hz = 0.0
+    vx = 0.0
+    vy = 0.0
+    vz = 0.0
+    cov = np.zeros((3, 3))
+    cov[0, 0] = init_var
+    cov[1, 1] = init_var
+    cov[2, 2] = init_var
+    mu = np.zeros(3)
+    dl = np.zeros(3)
+    pc = np.zeros((3, 3))
+    for k in range(steps):
+        xpx = particle[e, k, 0]
+        xpy = particle[e, k, 1]
+        xpz = particle[e, k, 2]
+        # Rates (dh_intensity + background, masked_scan_rates' order of operations).
+        theta = neg_rot * (xpz - sz)
+        ldx = radius * np.cos(theta)
+        ldy = radius * np.sin(theta)
+        l0x = xpx + ldx
+        l0y = xpy + ldy
+        l1x = xpx - ldx
+        l1y = xpy - ldy
+        peak_rate = 0.0
+        for i in range(n):
+            px = sx + off_x[b, i]
+            py = sy + off_y[b, i]
+            dx = px - l0x
+            dy = py - l0y
+            d0 = dx * dx + dy * dy
+            dx = px - l1x
+            dy = py - l1y
+            d1 = dx * dx + dy * dy
+            r = g_peak * (np.exp((-d0) * inv_two_var) + np.exp((-d1) * inv_two_var)) \
+                + background
+            rate[i] = r
+            if r > peak_rate:
+                peak_rate = r
+        limit = int(peak_rate + 12.0 * np.sqrt(peak_rate) + 20.0)
+        # Counts (uniforms of (seed, PHOTONS, k, i), inverse CDF) and the half sums.
+        prefix = _mix(seed_prefix ^ np.uint64(k))
+        e_x = 0.0
+        e_y = 0.0
+        total = 0
+        first = 0
+        best = -1
+        for i in range(n):
+            h = _mix(prefix ^ np.uint64(i))
+            u = (np.float64(h >> _S12) + 0.5) * _TWO_TO_MINUS_52
+            lam = rate[i]
+            p = np.exp(-lam)
+            cdf = p
+            c = 0
+            while u > cdf and c < limit:
+                c += 1
+                p = p * (lam / c)
+                cdf = cdf + p
+            counts[i] = c
+            fc = np.float64(c)
+            e_x += sign_x[b, i] * fc
+            e_y += sign_y[b, i] * fc
+            total += c
+            if c > best:
+                best = c
+                first = i
+        # ML: prior from the last posterior, Fisher scoring on all n counts (ml_tracker).
+        if first_scan:
+            mu[0] = 0.0
+            mu[1] = 0.0
+            mu[2] = 0.0
+            for r_ in range(3):
+                for c_ in range(3):
+                    pc[r_, c_] = cov[r_, c_]
+            first_scan = False
+        else:
+            mu[0] = hx + vx - sx
+            mu[1] = hy + vy - sy
+            mu[2] = hz + vz - sz
+            for r_ in range(3):
+                for c_ in range(3):
+                    pc[r_, c_] = cov[r_, c_] + (q_var if r_ == c_ else 0.0)
+        _inv3(pc, pc)
+        dx_ = mu[0]
+        dy_ = mu[1]
+        dz_ = mu[2]
+        for _it in range(iterations):
+            tt = neg_rot * dz_
+            ux = radius * np.cos(tt)
+            uy = radius * np.sin(tt)
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            a00 = 0.0
+            a01 = 0.0
+            a02 = 0.0
+            a11 = 0.0
+            a12 = 0.0
+            a22 = 0.0
+            gi = g_peak * inv_two_var * 2.0
+            for i in range(n):
+                ax_ = qx[i] - dx_ - ux
+                ay_ = qy[i] - dy_ - uy
+                bx_ = qx[i] - dx_ + ux
+                by_ = qy[i] - dy_ + uy
+                ea = np.exp(-(ax_ * ax_ + ay_ * ay_) * inv_two_var)
+                eb = np.exp(-(bx_ * bx_ + by_ * by_) * inv_two_var)
+                lam_i = g_peak * (ea + eb) + background
+                g0 = gi * (ea * ax_ + eb * bx_)
+                g1 = gi * (ea * ay_ + eb * by_)
+                g2 = neg_rot * gi * (ea * (-ax_ * uy + ay_ * ux) - eb * (-bx_ * uy + by_ * ux))
+                w = np.float64(counts[i]) / lam_i - 1.0
+                s0 += w * g0
+                s1 += w * g1
+                s2 += w * g2
+                il = 1.0 / lam_i
+                a00 += g0 * g0 * il
+                a01 += g0 * g1 * il
+                a02 += g0 * g2 * il
+                a11 += g1 * g1 * il
+                a12 += g1 * g2 * il
+                a22 += g2 * g2 * il
+            r0 = dx_ - mu[0]
+            r1 = dy_ - mu[1]
+            r2 = dz_ - mu[2]
+            s0 -= pc[0, 0] * r0 + pc[0, 1] * r1 + pc[0, 2] * r2
+            s1 -= pc[1, 0] * r0 + pc[1, 1] * r1 + pc[1, 2] * r2
+            s2 -= pc[2, 0] * r0 + pc[2, 1] * r1 + pc[2, 2] * r2
+            cov[0, 0] = a00 + pc[0, 0]
+            cov[0, 1] = a01 + pc[0, 1]
+            cov[0, 2] = a02 + pc[0, 2]
+            cov[1, 0] = a01 + pc[1, 0]
+            cov[1, 1] = a11 + pc[1, 1]
+            cov[1, 2] = a12 + pc[1, 2]
+            cov[2, 0] = a02 + pc[2, 0]
+            cov[2, 1] = a12 + pc[2, 1]
+            cov[2, 2] = a22 + pc[2, 2]
+            _inv3(cov, cov)
+            dl[0] = cov[0, 0] * s0 + cov[0, 1] * s1 + cov[0, 2] * s2
+            dl[1] = cov[1, 0] * s0 + cov[1, 1] * s1 + cov[1, 2] * s2
+            dl[2] = cov[2, 0] * s0 + cov[2, 1] * s1 + cov[2, 2] * s2
+            dx_ += min(max(dl[0], -max_step), max_step)
+            dy_ += min(max(dl[1], -max_step), max_step)
+            dz_ += min(max(dl[2], -max_step), max_step)
+        vx += v_gain * (dx_ - mu[0])
+        vy += v_gain * (dy_ - mu[1])
+        vz += v_gain * (dz_ - mu[2])
+        hx = sx + dx_
+        hy = sy + dy_
+        hz = sz + dz_
+        cx = hx + vx
+        cy = hy + vy
+        cz = hz + vz
+        ex = sx - xpx
+        ey = sy - xpy
+        ez = sz - xpz
+        xy = np.hypot(ex, ey)
+        xyz = np.sqrt(xy * xy + ez * ez)
+        scans = k + 1
+        if alive and not xyz <= gamma:
+            alive = False
+        if alive:
+            tracked += 1
+            sum_xy += xy
+            sum_xyz += xyz
+            sum_ax += abs(ex)
+            sum_ay += abs(ey)
+            sum_az += abs(ez)
+            sum_counts += np.float64(total)
+        elif scans >= min_scans:
+            break
+        # Stage: clip the command to the travel, then the lag (stage_step_nm).
+        tx = min(max(cx, -travel_xy), travel_xy)
+        ty = min(max(cy, -travel_xy), travel_xy)
+        tz = min(max(cz, -travel_z), travel_z)
+        if ideal:
+            sx = tx
+            sy = ty
+            sz = tz
+        else:
+            sx = sx + lag_xy * (tx - sx)
+            sy = sy + lag_xy * (ty - sy)
+            sz = sz + lag_z * (tz - sz)
+    tracked_out[b] = tracked
+    alive_out[b] = alive
+    sums_out[b, 0] = sum_xy
+    sums_out[b, 1] = sum_xyz
+    sums_out[b, 2] = sum_ax
+    sums_out[b, 3] = sum_ay
+    sums_out[b, 4] = sum_az
+    sums_out[b, 5] = sum_counts
+    scans_out[b] = scans
+
+
+@numba.njit(cache=True, parallel=True, nogil=True)
+def _run_rows_ml(seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
+                 table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation,
+                 background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma, steps,
+                 min_scans, tracked_out, alive_out, sums_out, scans_out, ml_par):
+    n_rows = n_row.size
+    n_max = off_x.shape[1]
+    for b in prange(n_rows):
+        rate = np.empty(n_max)
+        counts = np.empty(n_max, dtype=np.int64)
+        qx = np.empty(n_max)
+        qy = np.empty(n_max)
+        _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
+                    table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var,
+                    rotation, background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma,
+                    steps, min_scans, tracked_out, alive_out, sums_out, scans_out, rate,
+                    counts, ml_par, qx, qy)
+
+
+@numba.njit(cache=True, nogil=True)
+def _run_rows_ml_serial(seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
+                        table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var,
+                        rotation, background, lag_xy, lag_z, ideal, travel_xy, travel_z,
+                        gamma, steps, min_scans, tracked_out, alive_out, sums_out, scans_out,
+                        ml_par):
+    """:func:`_run_rows_ml` in the calling thread."""
+    n_max = off_x.shape[1]
+    rate = np.empty(n_max)
+    counts = np.empty(n_max, dtype=np.int64)
+    qx = np.empty(n_max)
+    qy = np.empty(n_max)
+    for b in range(n_row.size):
+        _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
+                    table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var,
+                    rotation, background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma,
+                    steps, min_scans, tracked_out, alive_out, sums_out, scans_out, rate,
+                    counts, ml_par, qx, qy)
+
+
 @numba.njit(cache=True, parallel=True, nogil=True)
 def _run_rows(seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y, table_index,
               allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation, background,
@@ -257,6 +553,7 @@ def run_rows(
     lobe_sigma_nm: float, rotation_rad_per_nm: float, background_counts: float,
     lag_xy: float, lag_z: float, travel_xy_nm: float, travel_z_nm: float, gamma_nm: float,
     steps: int, min_scans: int = 0, threads: int | None = None,
+    ml_params: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Run B rows' closed loops to their loss (or ``steps`` scans).
 
@@ -279,6 +576,11 @@ def run_rows(
         min_scans: keep simulating a lost row up to this many scans (metrics unaffected).
         threads: numba threads for this call (None: numba's current setting); with one
             thread the rows run in the calling thread without numba's threading layer.
+        ml_params: None for the paper's estimator; else the ML estimator-controller
+            (:mod:`~dh_tracker_control.core.ml_tracker`, its model calibrated to each row's
+            G and R and the shared sigma, k_theta, N_B) with ``[iterations, max_step_nm,
+            initial_var_nm2, process_var_nm2, velocity_gain]``. Its floating-point sums
+            run in another order than the numpy filter's: equal to ~1e-12 nm, not bit for bit.
 
     Returns:
         ``(tracked, alive, sums, scans)``: tracked scans ``(B,)`` int64, still tracked
@@ -310,10 +612,14 @@ def run_rows(
             inv_two_var, float(rotation_rad_per_nm), float(background_counts),
             float(lag_xy), float(lag_z), bool(ideal), float(travel_xy_nm), float(travel_z_nm),
             float(gamma_nm), int(steps), int(min_scans), tracked, alive, sums, scans)
+    serial, parallel = _run_rows_serial, _run_rows
+    if ml_params is not None:
+        args = args + (np.ascontiguousarray(ml_params, dtype=np.float64),)
+        serial, parallel = _run_rows_ml_serial, _run_rows_ml
     if threads == 1 or (threads is None and numba.get_num_threads() == 1):
         # One thread: the serial kernel, which never starts numba's thread pool (safe in
         # forked worker processes).
-        _run_rows_serial(*args)
+        serial(*args)
         return tracked, alive, sums, scans
     # numba's thread count and chunk size are per calling thread: set, run, restore.
     previous_threads = numba.get_num_threads()
@@ -321,7 +627,7 @@ def run_rows(
     try:
         if threads is not None:
             numba.set_num_threads(int(threads))
-        _run_rows(*args)
+        parallel(*args)
     finally:
         numba.set_num_threads(previous_threads)
         numba.set_parallel_chunksize(previous_chunk)

@@ -28,9 +28,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from dh_tracker_sim.core.validation import ConfigError, check_range
 
-__all__ = ["ControllerConfig", "Estimate", "SingleScanEstimator", "estimate", "next_command_nm"]
+__all__ = ["ESTIMATORS", "ControllerConfig", "Estimate", "SingleScanEstimator", "estimate", "next_command_nm"]
 
 Array = NDArray[np.float64]
+
+#: Estimator-controllers: the paper's half sums + peak angle, and the Poisson MAP filter.
+ESTIMATORS: tuple[str, ...] = ("halves", "ml")
 
 
 @dataclass(frozen=True)
@@ -46,6 +49,10 @@ class ControllerConfig:
         min_peak_separation_rad: minimum angular distance between the two peaks, rad.
         rotation_rad_per_nm: k_theta the estimator assumes, rad/nm (only used to report
             z_error = -theta_hat / k_theta; the controller acts on theta_hat itself).
+        estimator: ``"halves"`` (the paper's, this module) or ``"ml"`` (Poisson MAP over
+            all counts filtered over scans, :mod:`.ml_tracker`; ignores k1, k2, k3, signs).
+        ml_iterations, ml_velocity_gain, ml_initial_sigma_nm, ml_max_step_nm: the ML
+            filter's settings (:class:`~.ml_tracker.MlSettings`).
     """
 
     k1_nm_per_count: float = 2.0
@@ -55,6 +62,11 @@ class ControllerConfig:
     z_error_sign: int = -1
     min_peak_separation_rad: float = math.pi / 4
     rotation_rad_per_nm: float = 0.001
+    estimator: str = "halves"
+    ml_iterations: int = 3
+    ml_velocity_gain: float = 0.0
+    ml_initial_sigma_nm: float = 100.0
+    ml_max_step_nm: float = 300.0
 
     def __post_init__(self) -> None:
         check_range("k1_nm_per_count", self.k1_nm_per_count, 0.0, 1e4)
@@ -66,6 +78,15 @@ class ControllerConfig:
                                   "expected +1 or -1")
         check_range("min_peak_separation_rad", self.min_peak_separation_rad, 0.0, math.pi)
         check_range("rotation_rad_per_nm", self.rotation_rad_per_nm, 0.0, 10.0, low_open=True)
+        if self.estimator not in ESTIMATORS:
+            raise ConfigError(f"estimator = {self.estimator!r} is invalid; expected one of "
+                              f"{ESTIMATORS}")
+        check_range("ml_velocity_gain", self.ml_velocity_gain, 0.0, 1.0)
+        check_range("ml_initial_sigma_nm", self.ml_initial_sigma_nm, 0.0, 1e5, low_open=True)
+        check_range("ml_max_step_nm", self.ml_max_step_nm, 0.0, 1e5, low_open=True)
+        if not isinstance(self.ml_iterations, int) or not 1 <= self.ml_iterations <= 50:
+            raise ConfigError(f"ml_iterations = {self.ml_iterations!r} is out of range; "
+                              "expected an integer in [1, 50]")
 
     @property
     def gains(self) -> Array:
