@@ -33,6 +33,7 @@ setup(
             f"episode_library = {PACKAGE}.episode_library:main",
             f"tune = {PACKAGE}.tune:main",
             f"tuner = {PACKAGE}.tuner_node:main",
+            f"evaluate = {PACKAGE}.evaluation.cli:main",
         ],
     },
 )
