@@ -303,11 +303,12 @@ def evaluate_one(options: EvaluateOptions, estimator: str, d: float, out: Path,
         tune_time = time.monotonic() - t0
         theta = result.theta.copy()
         tuning.update(j=result.j, rho=result.rho, success=bool(result.success),
-                      evaluations=result.evaluations, train_sources=list(train.sources[:3]),
+                      evaluations=result.evaluations, train_sources=[os.path.relpath(x, out) for x in train.sources[:3]],
                       n_train_episodes=train.n_episodes, theta_tuned=theta.tolist())
     eval_base = _base(d, options, estimator, options.t_max_s)
     period = eval_base.scan.period_s
     matched = None
+    match_time = 0.0
     if estimator == "ml" and options.match_budget and reference is not None:
         t0 = time.monotonic()
         match_base = dataclasses.replace(eval_base, duration_s=min(options.t_max_s, 9.0))
@@ -316,8 +317,8 @@ def evaluate_one(options: EvaluateOptions, estimator: str, d: float, out: Path,
                                              reference["mean_counts_per_scan"], seeds_m,
                                              executor)
         matched = {"target_counts": reference["mean_counts_per_scan"],
-                   "reached_counts": reached, "G": float(theta[0]),
-                   "seconds": time.monotonic() - t0}
+                   "reached_counts": reached, "G": float(theta[0])}
+        match_time = time.monotonic() - t0
     if progress is not None:
         progress("EVALUATE", 0, 1)
     t0 = time.monotonic()
@@ -365,7 +366,7 @@ def evaluate_one(options: EvaluateOptions, estimator: str, d: float, out: Path,
         "brownian_floor_mean_T_s": floor,
         "tracking_time_s": m.tracking_time_s.tolist(),
         "tuning": tuning, "budget_match": matched, "trajectories": options.trajectories,
-        "seconds": {"tune": tune_time, "evaluate": eval_time,
+        "seconds": {"tune": tune_time, "match": match_time, "evaluate": eval_time,
                     "total": time.monotonic() - started},
     }
     return row

@@ -1,0 +1,198 @@
+"""The evaluation package: interval and histogram helpers, CRB, trajectories, the pipeline
+end to end (files, resume), and the evaluate command's bad options."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy.special import erfc
+
+from dh_tracker_control.evaluation import cli
+from dh_tracker_control.evaluation import pipeline as pl
+from dh_tracker_control.evaluation.crb import loop_mean_time_s, loss_probability, scan_crb_nm
+from dh_tracker_control.evaluation.stats import (
+    histogram_edges,
+    mean_interval,
+    summarize_times,
+    wilson_interval,
+)
+from dh_tracker_control.evaluation.trajectories import confined, drift, load_trajectories
+
+# --------------------------------------------------------------------------- stats
+
+
+def test_mean_interval_covers_at_its_nominal_rate():
+    """2000 samples of n = 30 from N(3, 2^2): the 95 % interval covers 3 in 95 % of them,
+    within 3 binomial standard deviations (0.015)."""
+    rng = np.random.default_rng(7)
+    hits = 0
+    for _ in range(2000):
+        _, lo, hi = mean_interval(rng.normal(3.0, 2.0, 30))
+        hits += lo <= 3.0 <= hi
+    assert abs(hits / 2000 - 0.95) < 3 * math.sqrt(0.95 * 0.05 / 2000)
+
+
+def test_wilson_interval_covers_a_binomial_proportion():
+    rng = np.random.default_rng(8)
+    p, n, reps = 0.8, 100, 2000
+    hits = sum(lo <= p <= hi for lo, hi in
+               (wilson_interval(int(k), n) for k in rng.binomial(n, p, reps)))
+    assert abs(hits / reps - 0.95) < 3 * math.sqrt(0.95 * 0.05 / reps) + 0.01
+
+
+def test_histogram_in_the_papers_bins():
+    edges = histogram_edges(0.2, 30.0)
+    np.testing.assert_allclose(edges, [0, 0.2, 5, 10, 15, 20, 25, 30])
+    times = np.array([0.1, 0.19, 0.3, 4.9, 5.0, 12.0, 29.9, 30.0, 30.0])
+    s = summarize_times(times, 30.0, 0.2)
+    assert s.counts == (2, 2, 1, 1, 0, 0, 3)
+    assert s.full_fraction == pytest.approx(2 / 9)
+    assert s.median_s == 5.0
+    with pytest.raises(ValueError, match="tau_s"):
+        histogram_edges(0.0)
+
+
+def test_exponential_times_summary_matches_the_distribution():
+    """Exponential(mean 2 s) capped at 30 s: the interval holds the true mean 2 s."""
+    t = np.random.default_rng(9).exponential(2.0, 4000)
+    s = summarize_times(t, 30.0, 0.1)
+    assert s.mean_low_s < 2.0 < s.mean_high_s
+    assert s.median_s == pytest.approx(2.0 * math.log(2), rel=0.06)
+    # [0, 0.1) holds 1 - exp(-0.05) of the runs, within 4 binomial std
+    p0 = 1 - math.exp(-0.05)
+    assert abs(s.counts[0] / 4000 - p0) < 4 * math.sqrt(p0 * (1 - p0) / 4000)
+
+# --------------------------------------------------------------------------- CRB
+
+
+@pytest.mark.parametrize("sigma", [80.0, 100.0, 150.0])
+def test_loss_probability_is_maxwells_tail_for_isotropic_errors(sigma):
+    x = 500.0 / sigma
+    exact = erfc(x / math.sqrt(2)) + math.sqrt(2 / math.pi) * x * math.exp(-x * x / 2)
+    assert loss_probability(np.eye(3) * sigma**2) == pytest.approx(exact, rel=1e-3)
+
+
+def test_loop_time_falls_with_d_and_crb_is_positive():
+    crb, cov = scan_crb_nm([22.565, 1200.0, 15, 971.9, 62.19])
+    assert np.all(crb > 10) and np.all(crb < 200)
+    times = [loop_mean_time_s(cov, d) for d in (1, 5, 10)]
+    assert times[0] == pytest.approx(30.0, rel=1e-3) and times[0] > times[1] > times[2]
+    assert loop_mean_time_s(np.zeros((3, 3)), 10) > times[2]
+
+# --------------------------------------------------------------------------- trajectories
+
+
+def test_confined_stationary_spread_and_drift_slope():
+    seeds = np.arange(200)
+    c = confined(seeds, 4000, 5.0, 5e-4, trap_radius_nm=200.0)
+    assert np.std(c[:, -1, :]) == pytest.approx(200.0, rel=0.08)
+    d = drift(seeds[:50], 2000, 0.0, 5e-4, (1000.0, -2000.0, 0.0))
+    np.testing.assert_allclose(d[0, -1], [1000.0 * 1999 * 5e-4, -2000.0 * 1999 * 5e-4, 0.0])
+
+
+def test_load_trajectories_npy_and_csv(tmp_path):
+    data = np.random.default_rng(3).normal(size=(2, 5, 3)) * 100 + 50
+    np.save(tmp_path / "t.npy", data)
+    got = load_trajectories(tmp_path / "t.npy")
+    np.testing.assert_allclose(got, data - data[:, :1])
+    with (tmp_path / "t.csv").open("w") as f:
+        f.write("traj,x_nm,y_nm,z_nm\n")
+        for i in range(2):
+            for k in range(5):
+                f.write(f"{i},{float(data[i, k, 0])!r},{float(data[i, k, 1])!r},{float(data[i, k, 2])!r}\n")
+    np.testing.assert_allclose(load_trajectories(tmp_path / "t.csv"), got)
+    with pytest.raises(ValueError, match="has 5 scans; expected at least 10"):
+        load_trajectories(tmp_path / "t.npy", n_scans=10)
+
+# --------------------------------------------------------------------------- pipeline
+
+TINY = pl.Budget("tiny", 4, 2, 3, 0.25, 4, 0, False, 1)
+
+
+@pytest.fixture()
+def tiny(monkeypatch):
+    monkeypatch.setitem(pl.BUDGETS, "tiny", TINY)
+
+
+def _options(out, **kw):
+    base = dict(out=str(out), diffusions=(1.0, 4.0), n_trajectories=6, t_max_s=0.5,
+                budget="tiny")
+    base.update(kw)
+    return pl.EvaluateOptions(**base)
+
+
+def test_pipeline_end_to_end_writes_everything_and_resumes_identically(tmp_path, tiny):
+    full = _options(tmp_path / "full")
+    rows = pl.run_evaluation(full)
+    assert [(r["estimator"], r["D"]) for r in rows] == [
+        ("halves", 1.0), ("ml", 1.0), ("halves", 4.0), ("ml", 4.0)]
+    figs = cli.make_figures(full.out, rows, full)
+    for name in ("results.json", "results.csv", "fig5_halves.png", "fig5_ml.png",
+                 "fig5_compare.png", "fig4.png"):
+        assert (tmp_path / "full" / name).stat().st_size > 0, name
+    assert len(figs) == 4
+    data = json.loads((tmp_path / "full" / "results.json").read_text())
+    assert data["format"] == pl.RESULTS_FORMAT and len(data["results"]) == 4
+    r = data["results"][1]
+    assert r["budget_match"] is not None
+    assert sum(r["hist_counts"]) == 6 and len(r["tracking_time_s"]) == 6
+    assert len((tmp_path / "full" / "results.csv").read_text().splitlines()) == 5
+
+    # Interrupted after the second (estimator, D) pair, then resumed.
+    part = _options(tmp_path / "part")
+
+    class Stop(Exception):
+        pass
+
+    seen = []
+
+    def stop_after_two(row):
+        seen.append(row)
+        if len(seen) == 2:
+            raise Stop
+
+    with pytest.raises(Stop):
+        pl.run_evaluation(part, on_row=stop_after_two)
+    assert len(list((tmp_path / "part" / "checkpoints").glob("*_d*.json"))) == 2
+    resumed = pl.run_evaluation(part)
+
+    def strip(rs):
+        return [{k: v for k, v in x.items() if k != "seconds"} for x in rs]
+
+    assert json.dumps(strip(resumed)) == json.dumps(strip(rows))
+
+
+def test_params_file_skips_tuning(tmp_path, tiny):
+    params = tmp_path / "theta.json"
+    params.write_text(json.dumps({"halves": {"1": [22.565, 1200, 15, 971.9, 62.19]}}))
+    rows = pl.run_evaluation(_options(tmp_path / "o", diffusions=(1.0,), estimators=("halves",),
+                                      params_file=str(params)))
+    assert rows[0]["tuning"]["source"] == "params_file"
+    assert rows[0]["theta"] == [22.565, 1200, 15, 971.9, 62.19]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--diffusions", ""], "diffusions = [] is empty; expected at least one D"),
+    (["--n-trajectories", "0"], "n_trajectories = 0 is invalid; expected an integer >= 2"),
+    (["--budget", "huge"], "budget = 'huge' is invalid"),
+    (["--estimators", "kalman"], "estimators = ['kalman'] is invalid"),
+])
+def test_bad_options_give_one_line(tmp_path, capsys, argv, message):
+    assert cli.main(["--out", str(tmp_path), "--no-progress", *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0] and "Traceback" not in err[0]
+
+
+def test_d_without_recorded_episodes_gives_one_line(tmp_path, capsys, tiny):
+    from dh_tracker_control.episode_bags import write_library
+    write_library(tmp_path / "eps", [0, 1, 2], [1.0], 0.25, reference_run=False)
+    code = cli.main(["--out", str(tmp_path / "o"), "--no-progress", "--budget", "tiny",
+                     "--episodes", str(tmp_path / "eps"), "--diffusions", "2",
+                     "--n-trajectories", "4", "--t-max-s", "0.5"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert "D = 2 um^2/s but the episodes in" in err[-1]
+    assert "d_1um2_per_s" in err[-1] and "Traceback" not in err[-1]
