@@ -113,3 +113,24 @@ def test_drift_term_follows_a_constant_velocity():
 def test_bad_estimator_is_refused_with_its_name():
     with pytest.raises(ConfigError, match="estimator = 'kalman' is invalid"):
         ControllerConfig(estimator="kalman")
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_single_scan_ml_equals_the_batch_filter(compiled):
+    """The node's one-scan path (element by element, numba or Python) follows the batch
+    numpy filter over 50 scans of a moving scan centre to 1e-9 nm."""
+    from dh_tracker_control.core.ml_tracker import MlSettings, MlTracker, SingleScanMl
+    model = PsfModel()
+    settings = MlSettings(diffusion_um2_per_s=5.0, velocity_gain=0.01)
+    rng = np.random.default_rng(5)
+    batch = MlTracker(1, model, settings)
+    one = SingleScanMl(model, settings, compiled=compiled)
+    particle = np.cumsum(rng.normal(0, 70, (50, 3)), axis=0)
+    centre = np.zeros(3)
+    for k in range(50):
+        lam, _ = expected_and_gradient((particle[k] - centre)[None], OX, OY, model)
+        counts = rng.poisson(lam[0])
+        cmd_b = batch.command_nm(centre[None], counts[None], OX[None], OY[None])[0]
+        cmd_1, _ = one.command_nm(centre.tolist(), counts.tolist(), ANG.tolist(), 1200.0)
+        np.testing.assert_allclose(cmd_1, cmd_b, rtol=0, atol=1e-9)
+        centre = cmd_b

@@ -9,6 +9,11 @@ restarted tracker picks up where the stage is. It depends only on the hardware c
 Malformed scans (length mismatch, fewer than 3 points, non-finite values, radius <= 0) are
 logged, counted and dropped.
 
+``estimator`` selects the estimator-controller: ``halves`` (the paper's, default) or ``ml``
+(core.ml_tracker: Poisson MAP offset from all counts, filtered over scans, its PSF model
+from the ``ml_*`` parameters and ``rotation_rad_per_nm``). The ml filter keeps its state
+between scans and resets at scan_index 0 (a new episode).
+
 Per scan, the estimate runs in Python floats (core.tracker.SingleScanEstimator: the same
 numbers as core.tracker.estimate without numpy's per-call overhead) and the outgoing
 messages are reused; DH_TRACKER_PROFILE=<folder> records per-callback timings.
@@ -33,7 +38,8 @@ from dh_tracker_sim.ros_params import (
     validate_changes,
 )
 
-from .core.tracker import ControllerConfig, SingleScanEstimator
+from .core.ml_tracker import MlSettings, PsfModel, SingleScanMl
+from .core.tracker import ESTIMATORS, ControllerConfig, SingleScanEstimator
 
 __all__ = ["TRACKER_PARAMS", "Tracker", "main", "scan_problem"]
 
@@ -49,20 +55,43 @@ TRACKER_PARAMS = (
           "k_theta assumed to report z_error = -theta_hat / k_theta, rad/nm", 1e-9, 10.0),
     Param("min_total_counts", 0,
           "scans with fewer counts hold the stage (lock_state ACQUIRING)", 0, 2**31),
+    Param("estimator", "halves", "estimator-controller: halves (the paper's half sums and "
+          "peak angle) or ml (Poisson MAP over all counts, filtered over scans)",
+          choices=ESTIMATORS),
+    Param("ml_peak_counts", 22.565, "ml model: G, counts at a lobe centre per point", 1e-9, 1e4),
+    Param("ml_lobe_radius_nm", 971.9, "ml model: particle -> lobe distance, nm", 1e-9, 1e5),
+    Param("ml_lobe_sigma_nm", 200.0, "ml model: lobe standard deviation, nm", 1e-9, 1e5),
+    Param("ml_background_counts", 1.0, "ml model: N_B per point", 1e-9, 1e4),
+    Param("ml_diffusion_um2_per_s", 1.0, "ml motion model: D, um^2/s", 0.0, 1e3),
+    Param("ml_rate_hz", 2000.0, "ml motion model: scan rate, Hz", 1e-3, 1e6),
+    Param("ml_iterations", 3, "ml: Fisher-scoring steps per scan", 1, 50),
+    Param("ml_velocity_gain", 0.0, "ml: drift integral gain (0: no drift term)", 0.0, 1.0),
     Param("scan_queue_depth", 1000,
           "photon_scan messages kept for the tracker (1: always act on the newest scan, "
           "as real time wants; lockstep has one scan in flight)", 1, 100_000, read_only=True),
 )
 
 
+def ml_parts(values: dict[str, Any]) -> tuple[PsfModel, MlSettings]:
+    """The ml estimator's model and filter settings; raises ConfigError when invalid."""
+    model = PsfModel(values["ml_peak_counts"], values["ml_lobe_radius_nm"],
+                     values["ml_lobe_sigma_nm"], values["rotation_rad_per_nm"],
+                     values["ml_background_counts"])
+    settings = MlSettings(values["ml_diffusion_um2_per_s"], 1.0 / values["ml_rate_hz"],
+                          int(values["ml_iterations"]), velocity_gain=values["ml_velocity_gain"])
+    return model, settings
+
+
 def build_config(values: dict[str, Any]) -> ControllerConfig:
     """Core configuration from parameter values; raises ConfigError when invalid."""
+    ml_parts(values)
     return ControllerConfig(
         k1_nm_per_count=values["k1_nm_per_count"], k2_nm_per_count=values["k2_nm_per_count"],
         k3_nm_per_rad=values["k3_nm_per_rad"], xy_error_sign=values["xy_error_sign"],
         z_error_sign=values["z_error_sign"],
         min_peak_separation_rad=values["min_peak_separation_rad"],
-        rotation_rad_per_nm=values["rotation_rad_per_nm"])
+        rotation_rad_per_nm=values["rotation_rad_per_nm"], estimator=values["estimator"],
+        ml_iterations=int(values["ml_iterations"]), ml_velocity_gain=values["ml_velocity_gain"])
 
 
 def scan_problem(msg: PhotonScan) -> str | None:
@@ -111,6 +140,7 @@ class Tracker(Node):
         self._min_counts = int(values["min_total_counts"])
         self._estimator = SingleScanEstimator(self._config.min_peak_separation_rad)
         self._gains = self._config.gains.tolist()
+        self._ml = SingleScanMl(*ml_parts(values)) if self._config.estimator == "ml" else None
 
     def _on_scan(self, msg: PhotonScan) -> None:
         problem = scan_problem(msg)
@@ -124,7 +154,16 @@ class Tracker(Node):
         c = msg.centre
         centre = [c.x * 1e9, c.y * 1e9, c.z * 1e9]
         locked = est.total >= self._min_counts
-        x, y, z = self._estimator.command_nm(centre, est, self._gains) if locked else centre
+        if self._ml is not None:
+            if msg.scan_index == 0:
+                self._ml.reset()
+            if locked:
+                (x, y, z), _ = self._ml.command_nm(centre, msg.counts, msg.angles,
+                                                   msg.radius * 1e9)
+            else:
+                x, y, z = centre
+        else:
+            x, y, z = self._estimator.command_nm(centre, est, self._gains) if locked else centre
 
         cmd = self._command_msg
         cmd.header = msg.header

@@ -221,38 +221,169 @@ class MlTracker:
         return self.x_hat + self.velocity
 
 
-class SingleScanMl:
-    """The node's per-scan ML tracker: one filter, scalars in and out.
+def _scan_step(counts, qx, qy, centre, x_hat, cov, vel, first, g, big_r, inv_var, kt, nb,
+               q_var, init_var, v_gain, iterations, max_step, command):
+    """One scan of :class:`MlTracker` for one filter, element by element (numba-compiled by
+    :class:`SingleScanMl` when numba is installed; plain Python otherwise). Updates
+    ``x_hat``, ``cov``, ``vel`` in place and writes the command; the same arithmetic as
+    the batch path up to the order of the sums."""
+    n = counts.shape[0]
+    mu = np.empty(3)
+    prec = np.empty((3, 3))
+    a = np.empty((3, 3))
+    for r in range(3):
+        mu[r] = 0.0 if first else x_hat[r] + vel[r] - centre[r]
+        for c in range(3):
+            prec[r, c] = (init_var if r == c else 0.0) if first else \
+                cov[r, c] + (q_var if r == c else 0.0)
+    _inv3_py(prec, prec)
+    d0, d1, d2 = mu[0], mu[1], mu[2]
+    gi = g * inv_var
+    for _ in range(iterations):
+        t = -kt * d2
+        ux = big_r * np.cos(t)
+        uy = big_r * np.sin(t)
+        s0 = s1 = s2 = 0.0
+        a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+        for i in range(n):
+            ax = qx[i] - d0 - ux
+            ay = qy[i] - d1 - uy
+            bx = qx[i] - d0 + ux
+            by = qy[i] - d1 + uy
+            ea = np.exp(-0.5 * inv_var * (ax * ax + ay * ay))
+            eb = np.exp(-0.5 * inv_var * (bx * bx + by * by))
+            lam = g * (ea + eb) + nb
+            g0 = gi * (ea * ax + eb * bx)
+            g1 = gi * (ea * ay + eb * by)
+            g2 = -kt * gi * (ea * (-ax * uy + ay * ux) - eb * (-bx * uy + by * ux))
+            w = counts[i] / lam - 1.0
+            s0 += w * g0
+            s1 += w * g1
+            s2 += w * g2
+            il = 1.0 / lam
+            a00 += g0 * g0 * il
+            a01 += g0 * g1 * il
+            a02 += g0 * g2 * il
+            a11 += g1 * g1 * il
+            a12 += g1 * g2 * il
+            a22 += g2 * g2 * il
+        r0, r1, r2 = d0 - mu[0], d1 - mu[1], d2 - mu[2]
+        s0 -= prec[0, 0] * r0 + prec[0, 1] * r1 + prec[0, 2] * r2
+        s1 -= prec[1, 0] * r0 + prec[1, 1] * r1 + prec[1, 2] * r2
+        s2 -= prec[2, 0] * r0 + prec[2, 1] * r1 + prec[2, 2] * r2
+        a[0, 0] = a00 + prec[0, 0]
+        a[0, 1] = a01 + prec[0, 1]
+        a[0, 2] = a02 + prec[0, 2]
+        a[1, 0] = a01 + prec[1, 0]
+        a[1, 1] = a11 + prec[1, 1]
+        a[1, 2] = a12 + prec[1, 2]
+        a[2, 0] = a02 + prec[2, 0]
+        a[2, 1] = a12 + prec[2, 1]
+        a[2, 2] = a22 + prec[2, 2]
+        _inv3_py(a, cov)
+        st0 = cov[0, 0] * s0 + cov[0, 1] * s1 + cov[0, 2] * s2
+        st1 = cov[1, 0] * s0 + cov[1, 1] * s1 + cov[1, 2] * s2
+        st2 = cov[2, 0] * s0 + cov[2, 1] * s1 + cov[2, 2] * s2
+        d0 += min(max(st0, -max_step), max_step)
+        d1 += min(max(st1, -max_step), max_step)
+        d2 += min(max(st2, -max_step), max_step)
+    vel[0] += v_gain * (d0 - mu[0])
+    vel[1] += v_gain * (d1 - mu[1])
+    vel[2] += v_gain * (d2 - mu[2])
+    x_hat[0] = centre[0] + d0
+    x_hat[1] = centre[1] + d1
+    x_hat[2] = centre[2] + d2
+    for r in range(3):
+        command[r] = x_hat[r] + vel[r]
 
-    ``reset()`` on a new episode (scan_index 0) or after a dropped lock.
+
+def _inv3_py(m, out):
+    """Inverse of a 3x3 matrix by the adjugate (``out`` may be ``m``)."""
+    c00 = m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]
+    c01 = m[1, 2] * m[2, 0] - m[1, 0] * m[2, 2]
+    c02 = m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]
+    c10 = m[0, 2] * m[2, 1] - m[0, 1] * m[2, 2]
+    c11 = m[0, 0] * m[2, 2] - m[0, 2] * m[2, 0]
+    c12 = m[0, 1] * m[2, 0] - m[0, 0] * m[2, 1]
+    c20 = m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]
+    c21 = m[0, 2] * m[1, 0] - m[0, 0] * m[1, 2]
+    c22 = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
+    inv_det = 1.0 / (m[0, 0] * c00 + m[0, 1] * c01 + m[0, 2] * c02)
+    out[0, 0] = c00 * inv_det
+    out[0, 1] = c10 * inv_det
+    out[0, 2] = c20 * inv_det
+    out[1, 0] = c01 * inv_det
+    out[1, 1] = c11 * inv_det
+    out[1, 2] = c21 * inv_det
+    out[2, 0] = c02 * inv_det
+    out[2, 1] = c12 * inv_det
+    out[2, 2] = c22 * inv_det
+
+
+_COMPILED: list = []
+
+
+def _compiled_step():
+    """:func:`_scan_step` compiled by numba (imported here, only when asked for), or the
+    plain-Python function when numba is missing."""
+    if not _COMPILED:
+        try:
+            import numba
+        except ImportError:           # pragma: no cover - numba is in the requirements
+            _COMPILED.append(_scan_step)
+        else:
+            global _inv3_py
+            _inv3_py = numba.njit(cache=True)(_inv3_py)
+            _COMPILED.append(numba.njit(cache=True)(_scan_step))
+    return _COMPILED[0]
+
+
+class SingleScanMl:
+    """The node's per-scan ML tracker: one filter, one compiled call per scan.
+
+    ``reset()`` on a new episode (scan_index 0). ``compiled=False`` runs the same
+    element-by-element arithmetic in Python (tests).
     """
 
-    def __init__(self, model: PsfModel, settings: MlSettings) -> None:
+    def __init__(self, model: PsfModel, settings: MlSettings, compiled: bool = True) -> None:
         self.model = model
         self.settings = settings
+        self._step = _compiled_step() if compiled else _scan_step
         self._key: tuple = ()
+        self._command = np.zeros(3)
+        self._centre = np.zeros(3)
+        m, s = model, settings
+        self._args = (m.peak_counts, m.lobe_radius_nm, 1.0 / m.lobe_sigma_nm**2,
+                      m.rotation_rad_per_nm, m.background_counts, s.process_var_nm2,
+                      s.initial_sigma_nm**2, s.velocity_gain, int(s.iterations),
+                      s.max_step_nm)
         self.reset()
 
     def reset(self) -> None:
-        self._tracker = MlTracker(1, self.model, self.settings)
+        self.x_hat = np.zeros(3)
+        self.cov = np.zeros((3, 3))
+        self.velocity = np.zeros(3)
+        self._first = True
 
-    def _offsets(self, angles: list[float] | tuple[float, ...], radius_nm: float) -> None:
+    def _offsets(self, angles, radius_nm: float) -> None:
         key = (tuple(angles), radius_nm)
         if key != self._key:
             a = np.asarray(key[0], dtype=float)
-            self._off_x = radius_nm * np.cos(a)[None, :]
-            self._off_y = radius_nm * np.sin(a)[None, :]
+            self._off_x = radius_nm * np.cos(a)
+            self._off_y = radius_nm * np.sin(a)
             self._key = key
 
-    def command_nm(self, centre_nm: list[float], counts, angles, radius_nm: float
+    def command_nm(self, centre_nm, counts, angles, radius_nm: float
                    ) -> tuple[list[float], list[float]]:
-        """(command, estimated offset delta) of one scan, nm."""
+        """(command, estimated offset x_hat - centre) of one scan, nm."""
         self._offsets(angles, float(radius_nm))
-        c = np.asarray(counts, dtype=float)[None, :]
-        cmd = self._tracker.command_nm(np.asarray(centre_nm, dtype=float)[None, :], c,
-                                       self._off_x, self._off_y)
-        delta = self._tracker.x_hat[0] - np.asarray(centre_nm, dtype=float)
-        return cmd[0].tolist(), delta.tolist()
+        c = np.asarray(counts, dtype=float)
+        centre = self._centre
+        centre[0], centre[1], centre[2] = centre_nm
+        self._step(c, self._off_x, self._off_y, centre, self.x_hat, self.cov, self.velocity,
+                   self._first, *self._args, self._command)
+        self._first = False
+        return self._command.tolist(), (self.x_hat - centre).tolist()
 
 
 def crb_nm(off_x_nm: ArrayLike, off_y_nm: ArrayLike, model: PsfModel,

@@ -100,7 +100,7 @@ class EvaluateOptions:
     drift_nm_per_s: tuple[float, float, float] = (2000.0, 0.0, 500.0)
     trap_radius_nm: float = 300.0
     match_budget: bool = True
-    alpha: float = 0.01
+    alpha: float = 1e-4           # s/count; docs/REPRODUCTION.md: 0.01 stops tracking at D >= 7
     lambda_std: float = 0.5
     train_seed_start: int = 0
     val_seed_start: int = 1_000_000
