@@ -102,7 +102,8 @@ def test_load_trajectories_npy_and_csv(tmp_path):
         f.write("traj,x_nm,y_nm,z_nm\n")
         for i in range(2):
             for k in range(5):
-                f.write(f"{i},{float(data[i, k, 0])!r},{float(data[i, k, 1])!r},{float(data[i, k, 2])!r}\n")
+                x, y, z = (float(v) for v in data[i, k])
+                f.write(f"{i},{x!r},{y!r},{z!r}\n")
     np.testing.assert_allclose(load_trajectories(tmp_path / "t.csv"), got)
     with pytest.raises(ValueError, match="has 5 scans; expected at least 10"):
         load_trajectories(tmp_path / "t.npy", n_scans=10)
@@ -144,7 +145,7 @@ def test_pipeline_end_to_end_writes_everything_and_resumes_identically(tmp_path,
     # Interrupted after the second (estimator, D) pair, then resumed.
     part = _options(tmp_path / "part")
 
-    class Stop(Exception):
+    class StopError(Exception):
         pass
 
     seen = []
@@ -152,9 +153,9 @@ def test_pipeline_end_to_end_writes_everything_and_resumes_identically(tmp_path,
     def stop_after_two(row):
         seen.append(row)
         if len(seen) == 2:
-            raise Stop
+            raise StopError
 
-    with pytest.raises(Stop):
+    with pytest.raises(StopError):
         pl.run_evaluation(part, on_row=stop_after_two)
     assert len(list((tmp_path / "part" / "checkpoints").glob("*_d*.json"))) == 2
     resumed = pl.run_evaluation(part)

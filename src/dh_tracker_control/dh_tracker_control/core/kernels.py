@@ -235,17 +235,16 @@ def _inv3(m, out):
 
 @numba.njit(cache=True, nogil=True)
 def _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
-             table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation,
-             background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma, steps,
-             min_scans, tracked_out, alive_out, sums_out, scans_out, rate, counts, ml_par, qx, qy):
+                table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation,
+                background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma, steps,
+                min_scans, tracked_out, alive_out, sums_out, scans_out, rate, counts, ml_par,
+                qx, qy):
+    """:func:`_run_row` with the ML estimator-controller (core.ml_tracker) in place of the
+    half sums and eq. (8); the photon and stage arithmetic is the same."""
     e = row_episode[b]
     n = n_row[b]
-    t = table_index[b]
     g_peak = peak[b]
     radius = lobe[b]
-    k1 = gains[b, 0]
-    k2 = gains[b, 1]
-    k3 = gains[b, 2]
     neg_rot = -rotation
     seed_prefix = _mix(_mix(np.uint64(seeds[e])) ^ _PHOTONS)
     # The stage starts at the origin as particle[:, 0] * 0.0 (keeping the zero's sign).
@@ -314,11 +313,7 @@ def _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, si
         limit = int(peak_rate + 12.0 * np.sqrt(peak_rate) + 20.0)
         # Counts (uniforms of (seed, PHOTONS, k, i), inverse CDF) and the half sums.
         prefix = _mix(seed_prefix ^ np.uint64(k))
-        e_x = 0.0
-        e_y = 0.0
         total = 0
-        first = 0
-        best = -1
         for i in range(n):
             h = _mix(prefix ^ np.uint64(i))
             u = (np.float64(h >> _S12) + 0.5) * _TWO_TO_MINUS_52
@@ -331,13 +326,7 @@ def _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, si
                 p = p * (lam / c)
                 cdf = cdf + p
             counts[i] = c
-            fc = np.float64(c)
-            e_x += sign_x[b, i] * fc
-            e_y += sign_y[b, i] * fc
             total += c
-            if c > best:
-                best = c
-                first = i
         # ML: prior from the last posterior, Fisher scoring on all n counts (ml_tracker).
         if first_scan:
             mu[0] = 0.0

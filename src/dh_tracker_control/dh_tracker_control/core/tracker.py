@@ -28,7 +28,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from dh_tracker_sim.core.validation import ConfigError, check_range
 
-__all__ = ["ESTIMATORS", "ControllerConfig", "Estimate", "SingleScanEstimator", "estimate", "next_command_nm"]
+__all__ = ["ESTIMATORS", "ControllerConfig", "Estimate", "SingleScanEstimator", "estimate",
+           "next_command_nm"]
 
 Array = NDArray[np.float64]
 

@@ -45,11 +45,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--estimators", default=",".join(d.estimators),
                    help="estimator-controllers: halves (paper), ml")
     p.add_argument("--episodes", default=d.episodes,
-                   help="folder with d_<D>um2_per_s/ training bags (default: written to OUT/episodes)")
+                   help="folder with d_<D>um2_per_s/ training bags (default: written to "
+                   "OUT/episodes)")
     p.add_argument("--params-file", default=d.params_file,
                    help="results.json or JSON {estimator: {D: Theta}}: skip tuning")
     p.add_argument("--trajectories", default=d.trajectories,
-                   help="brownian, drift, confined, or a .npy (N,K,3) / .csv (traj,x_nm,y_nm,z_nm) file")
+                   help="brownian, drift, confined, or a .npy (N,K,3) / .csv "
+                   "(traj,x_nm,y_nm,z_nm) file")
     p.add_argument("--drift-nm-per-s", default=",".join(f"{x:g}" for x in d.drift_nm_per_s),
                    help="drift velocity of --trajectories drift, nm/s per axis")
     p.add_argument("--trap-radius-nm", type=float, default=d.trap_radius_nm,

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -121,7 +120,8 @@ def fig_compare(rows: Sequence[dict[str, Any]], path: str | Path, title: str = "
     if rs:
         d_all = sorted({r["D"] for r in rs})
         floor = {r["D"]: r["brownian_floor_mean_T_s"] for r in rs}
-        ax[0].plot(d_all, [floor[x] for x in d_all], "k--", label="Brownian floor (perfect estimate)")
+        ax[0].plot(d_all, [floor[x] for x in d_all], "k--",
+                   label="Brownian floor (perfect estimate)")
     pd = sorted(PAPER_MEAN_T)
     ax[0].plot(pd, [PAPER_MEAN_T[x] for x in pd], "ks", mfc="none", label="paper's text")
     ax[0].set_yscale("log")
@@ -171,7 +171,8 @@ def fig4(config: Any, batch: Any, path: str | Path, title: str = "") -> Path:
     # counts per lobe: each scan point goes to the lobe it is nearer (true lobe axis)
     n = config.scan.n_points
     ang = 2 * np.pi * np.arange(n) / n
-    theta_true = -config.psf.rotation_rad_per_nm * (tr.particle_nm[0, :k, 2] - tr.stage_nm[0, :k, 2])
+    dz = tr.particle_nm[0, :k, 2] - tr.stage_nm[0, :k, 2]
+    theta_true = -config.psf.rotation_rad_per_nm * dz
     off = tr.particle_nm[0, :k, :2] - tr.stage_nm[0, :k, :2]
     px = config.scan.scan_radius_nm * np.cos(ang)[None, :] - off[:, 0:1]
     py = config.scan.scan_radius_nm * np.sin(ang)[None, :] - off[:, 1:2]

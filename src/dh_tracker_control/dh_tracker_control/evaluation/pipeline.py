@@ -75,7 +75,7 @@ class Budget:
 #: ``paper``: Sec. III's settings; ``medium`` and ``quick``: the same algorithm, smaller.
 BUDGETS: dict[str, Budget] = {
     "quick": Budget("quick", 8, 4, 4, 2.0, 16, 0, False, 1),
-    "medium": Budget("medium", 16, 12, 8, 4.0, 40, 0, True, 24),
+    "medium": Budget("medium", 32, 20, 8, 4.0, 40, 0, True, 24),
     "paper": Budget("paper", 64, 150, 20, 9.0, 100, 3, True, 200),
 }
 
@@ -303,7 +303,8 @@ def evaluate_one(options: EvaluateOptions, estimator: str, d: float, out: Path,
         tune_time = time.monotonic() - t0
         theta = result.theta.copy()
         tuning.update(j=result.j, rho=result.rho, success=bool(result.success),
-                      evaluations=result.evaluations, train_sources=[os.path.relpath(x, out) for x in train.sources[:3]],
+                      evaluations=result.evaluations, train_sources=[os.path.relpath(x, out)
+                                                                      for x in train.sources[:3]],
                       n_train_episodes=train.n_episodes, theta_tuned=theta.tolist())
     eval_base = _base(d, options, estimator, options.t_max_s)
     period = eval_base.scan.period_s

@@ -1,0 +1,81 @@
+"""Issue 11, item 6: the node graph in lockstep gives the batch evaluator's T per seed.
+
+For D in {1, 5, 10} and both estimator-controllers, 20 seeds run as 20 episodes of one
+lockstep graph (all four nodes in one container, the ``single`` layout, the fastest), with
+the tuned Theta of docs/REPRODUCTION.md (the ``medium`` budget), and each episode's
+tracking time (EpisodeResult) is compared with ``evaluate_batch`` on the same seeds.
+
+Expected: equal for every seed. Counts are drawn from the same counter-based streams; the
+positions cross the wire in metres (nm -> m -> nm, ~1e-7 nm), and the ML filter's
+one-scan path (numba, tracker node) and the fused kernel sum in the same order but form a
+few products differently (~1 ulp). A count can change only if its uniform lies within that
+relative error (~1e-15) of a CDF step: ~1e-15 x 30 points x 2000 scans per episode.
+The episodes are short (1 s) so the test fits a CI run; the graph's episodes start wherever
+the stage is (translation-invariant dynamics), the evaluator's at the origin.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+from test_graph import GRAPH_YAML, INSTALL
+
+from dh_tracker_control.core import EpisodeConfig
+from dh_tracker_control.core.evaluator import evaluate_batch, theta_to_config
+from dh_tracker_control.core.tracker import ControllerConfig
+from dh_tracker_msgs.msg import EpisodeResult
+from dh_tracker_sim import topics
+from dh_tracker_sim.core import MotionConfig
+
+SEEDS = 20
+DURATION_S = 1.0
+FIRST_SEED = 2_000_000      # the evaluation seeds of the pipeline
+#: Theta = [G, R, n, r_scan, k3] per (estimator, D) (docs/REPRODUCTION.md, medium budget)
+THETA = {
+    ("halves", 1.0): [22.565, 1200.0, 15, 971.9, 62.19],
+    ("halves", 5.0): [22.565, 1200.0, 15, 971.9, 62.19],
+    ("halves", 10.0): [51.8, 966.0, 15, 761.5, 202.6],
+    ("ml", 1.0): [22.565, 1200.0, 15, 971.9, 62.19],
+    ("ml", 5.0): [22.565, 1200.0, 15, 971.9, 62.19],
+    ("ml", 10.0): [51.8, 966.0, 15, 761.5, 62.19],
+}
+
+
+def _params(estimator: str, d: float, theta) -> dict[str, dict]:
+    base = EpisodeConfig(motion=MotionConfig(d), duration_s=DURATION_S,
+                         controller=ControllerConfig(estimator=estimator))
+    c = theta_to_config(np.asarray(theta, dtype=float), base)
+    instrument = dict(seed=FIRST_SEED, episodes=SEEDS, episode_duration_s=DURATION_S,
+                      diffusion_um2_per_s=d, peak_counts=c.psf.peak_counts,
+                      lobe_radius_nm=c.psf.lobe_radius_nm, n_points=c.scan.n_points,
+                      scan_radius_nm=c.scan.scan_radius_nm, min_scan_subscribers=2)
+    tracker = dict(k3_nm_per_rad=c.controller.k3_nm_per_rad, estimator=estimator,
+                   ml_peak_counts=c.psf.peak_counts, ml_lobe_radius_nm=c.psf.lobe_radius_nm,
+                   ml_diffusion_um2_per_s=d)
+    return {"instrument": instrument, "tracker": tracker}, base
+
+
+@pytest.mark.parametrize("estimator", ["halves", "ml"])
+@pytest.mark.parametrize("d", [1.0, 5.0, 10.0])
+def test_graph_tracking_times_equal_the_batch_evaluator(graph, estimator, d):
+    import subprocess
+    theta = THETA[(estimator, d)]
+    params, base = _params(estimator, d, theta)
+    graph.listen(EpisodeResult, topics.EPISODE_RESULT, topics.EVENTS_QOS)
+    overrides = graph.tmp / "agreement.yaml"
+    overrides.write_text(yaml.safe_dump({n: {"ros__parameters": p} for n, p in params.items()}))
+    cmd = [str(INSTALL / "dh_tracker_control/lib/dh_tracker_control/container"),
+           "instrument", "stage", "tracker", "supervisor", "--ros-args",
+           "--params-file", str(GRAPH_YAML), "--params-file", str(overrides)]
+    log = open(graph.tmp / "single.log", "a")
+    graph.procs["single"] = subprocess.Popen(cmd, env=graph.env, stdout=log,
+                                             stderr=subprocess.STDOUT)
+    graph.wait_for(lambda: len(graph.received(topics.EPISODE_RESULT)) >= SEEDS, 240,
+                   f"{SEEDS} episode results")
+    results = sorted(graph.received(topics.EPISODE_RESULT), key=lambda m: m.seed)
+    got = np.array([m.tracking_time for m in results[:SEEDS]])
+    seeds = np.array([m.seed for m in results[:SEEDS]], dtype=np.uint64)
+    assert seeds.tolist() == list(range(FIRST_SEED, FIRST_SEED + SEEDS))
+    want = evaluate_batch(np.asarray(theta, dtype=float), base, seeds).metrics.tracking_time_s
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
