@@ -53,7 +53,10 @@ def _params(estimator: str, d: float, theta) -> dict[str, dict]:
     tracker = dict(k3_nm_per_rad=c.controller.k3_nm_per_rad, estimator=estimator,
                    ml_peak_counts=c.psf.peak_counts, ml_lobe_radius_nm=c.psf.lobe_radius_nm,
                    ml_diffusion_um2_per_s=d)
-    return {"instrument": instrument, "tracker": tracker}, base
+    # Episodes run their full length: a loss ends nothing early, so every episode boundary
+    # falls after a complete scan/command/state exchange.
+    supervisor = dict(end_episode_on_loss=False)
+    return {"instrument": instrument, "tracker": tracker, "supervisor": supervisor}, base
 
 
 @pytest.mark.parametrize("estimator", ["halves", "ml"])
