@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -127,11 +128,14 @@ def make_figures(out: str | Path, rows: list[dict[str, Any]], options: EvaluateO
     made.append(figures.fig_compare(rows, out / "fig5_compare.png",
                                     title=f"paper estimator vs ML filter (budget '{budget}', "
                                           f"N = {options.n_trajectories})"))
-    ref = [r for r in rows if r["estimator"] == "halves" and abs(r["D"] - options.fig4_d) < 1e-9]
-    if ref:
-        cfg, batch = figures.record_fig4_episode(ref[0]["theta"], options.fig4_d,
+    if any(abs(r["D"] - options.fig4_d) < 1e-9 for r in rows):
+        # Fig. 4 is the paper's printed Theta (Sec. IV), with the paper's estimator.
+        cfg, batch = figures.record_fig4_episode(figures.PAPER_THETA, options.fig4_d,
                                                  duration_s=options.t_max_s)
         made.append(figures.fig4(cfg, batch, out / "fig4.png"))
+        summary = figures.fig4_summary(figures.PAPER_THETA, options.fig4_d, options.t_max_s,
+                                       options.n_trajectories, options.eval_seed_start)
+        (out / "fig4.json").write_text(json.dumps(summary, indent=1))
     return made
 
 

@@ -12,6 +12,8 @@ __all__ = ["fig4", "fig5", "fig_compare", "record_fig4_episode"]
 
 _LABEL = {"halves": "paper (half sums + peak angle)", "ml": "ML filter (all counts)"}
 _COLOR = {"halves": "tab:blue", "ml": "tab:red"}
+#: The paper's printed optimum for D = 1 (Sec. IV, Fig. 4), [G, R, n, r_scan, k3].
+PAPER_THETA = (22.565, 1200.0, 15, 971.9, 62.19)
 #: numbers printed in the paper's text (Sec. IV), for the comparison plot
 PAPER_MEAN_T = {1: 26.0, 2: 26.0, 3: 26.0, 4: 26.0, 5: 26.0, 10: 1.36}
 
@@ -154,6 +156,30 @@ def record_fig4_episode(theta: Sequence[float], d: float, estimator: str = "halv
                          duration_s=duration_s)
     cfg = theta_to_config(np.asarray(theta, dtype=float), base)
     return cfg, run_episodes(cfg, [seed], record=True, stop_on_loss=True)
+
+
+def fig4_summary(theta: Sequence[float], d: float, t_max_s: float, n: int, seed_start: int
+                 ) -> dict[str, Any]:
+    """Fig. 4's numbers over n episodes at Theta (paper's estimator): T, E_xy, E_xyz,
+    kcps per lobe, with 95 % intervals of the mean."""
+    from dh_tracker_sim.core.config import MotionConfig
+
+    from ..core.episode import EpisodeConfig
+    from ..core.evaluator import evaluate_batch
+    from .stats import mean_interval
+
+    base = EpisodeConfig(motion=MotionConfig(d), duration_s=t_max_s)
+    m = evaluate_batch(np.asarray(theta, dtype=float), base,
+                       seed_start + np.arange(n)).metrics
+    out: dict[str, Any] = {"theta": list(theta), "D": d, "n": n, "t_max_s": t_max_s}
+    for key, values in (("tracking_time_s", m.tracking_time_s),
+                        ("E_xy_nm", m.error_xy_nm), ("E_xyz_nm", m.error_xyz_nm),
+                        ("signal_kcps_per_lobe", m.signal_kcps_per_lobe),
+                        ("count_rate_kcps", m.count_rate_kcps)):
+        mean, lo, hi = mean_interval(values[np.isfinite(values)])
+        out[key] = {"mean": mean, "low": lo, "high": hi}
+    out["full_fraction"] = float(np.mean(~m.lost))
+    return out
 
 
 def fig4(config: Any, batch: Any, path: str | Path, title: str = "") -> Path:
