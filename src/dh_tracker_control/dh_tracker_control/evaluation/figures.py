@@ -224,7 +224,7 @@ def fig4(config: Any, batch: Any, path: str | Path, title: str = "") -> Path:
     ax1.set_xlabel("x [µm]")
     ax1.set_ylabel("y [µm]")
     ax1.set_zlabel("z [µm]")
-    fig.colorbar(sc, ax=ax1, shrink=0.6, label="t [s]")
+    fig.colorbar(sc, ax=ax1, shrink=0.6, pad=0.15, label="t [s]")
     ax2 = fig.add_subplot(2, 3, 2, projection="3d")
     ax2.scatter(s[::stride, 0], s[::stride, 1], s[::stride, 2], c=t[::stride], s=1,
                 cmap="viridis")
