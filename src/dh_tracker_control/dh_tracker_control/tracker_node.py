@@ -14,6 +14,11 @@ logged, counted and dropped.
 instead of the scan centre, so a loop delay of several scans does not slow the correction
 down; with no delay it commands what eq. (8) commands. Off, the tracker keeps no state.
 
+``estimator`` selects the estimator-controller: ``halves`` (the paper's, default) or ``ml``
+(core.ml_tracker: Poisson MAP offset from all counts, filtered over scans, its PSF model
+from the ``ml_*`` parameters and ``rotation_rad_per_nm``). The ml filter keeps its state
+between scans and resets at scan_index 0 (a new episode).
+
 Per scan, the estimate runs in Python floats (core.tracker.SingleScanEstimator: the same
 numbers as core.tracker.estimate without numpy's per-call overhead) and the outgoing
 messages are reused; DH_TRACKER_PROFILE=<folder> records per-callback timings.
@@ -39,7 +44,8 @@ from dh_tracker_common.params import (
 )
 from dh_tracker_msgs.msg import PhotonScan, TrackerEstimate
 
-from .core.tracker import ControllerConfig, SingleScanEstimator
+from .core.ml_tracker import MlSettings, PsfModel, SingleScanMl
+from .core.tracker import ESTIMATORS, ControllerConfig, SingleScanEstimator
 
 __all__ = ["TRACKER_PARAMS", "Tracker", "main", "scan_problem"]
 
@@ -66,20 +72,43 @@ TRACKER_PARAMS = (
     Param("scan_best_effort", False,
           "subscribe photon_scan best-effort (no acknowledgements; real time)",
           read_only=True),
+    Param("estimator", "halves", "estimator-controller: halves (the paper's half sums and "
+          "peak angle) or ml (Poisson MAP over all counts, filtered over scans)",
+          choices=ESTIMATORS),
+    Param("ml_peak_counts", 22.565, "ml model: G, counts at a lobe centre per point", 1e-9, 1e4),
+    Param("ml_lobe_radius_nm", 971.9, "ml model: particle -> lobe distance, nm", 1e-9, 1e5),
+    Param("ml_lobe_sigma_nm", 200.0, "ml model: lobe standard deviation, nm", 1e-9, 1e5),
+    Param("ml_background_counts", 1.0, "ml model: N_B per point", 1e-9, 1e4),
+    Param("ml_diffusion_um2_per_s", 1.0, "ml motion model: D, um^2/s", 0.0, 1e3),
+    Param("ml_rate_hz", 2000.0, "ml motion model: scan rate, Hz", 1e-3, 1e6),
+    Param("ml_iterations", 3, "ml: Fisher-scoring steps per scan", 1, 50),
+    Param("ml_velocity_gain", 0.0, "ml: drift integral gain (0: no drift term)", 0.0, 1.0),
     Param("scan_queue_depth", 1000,
           "photon_scan messages kept for the tracker (1: always act on the newest scan, "
           "as real time wants; lockstep has one scan in flight)", 1, 100_000, read_only=True),
 )
 
 
+def ml_parts(values: dict[str, Any]) -> tuple[PsfModel, MlSettings]:
+    """The ml estimator's model and filter settings; raises ConfigError when invalid."""
+    model = PsfModel(values["ml_peak_counts"], values["ml_lobe_radius_nm"],
+                     values["ml_lobe_sigma_nm"], values["rotation_rad_per_nm"],
+                     values["ml_background_counts"])
+    settings = MlSettings(values["ml_diffusion_um2_per_s"], 1.0 / values["ml_rate_hz"],
+                          int(values["ml_iterations"]), velocity_gain=values["ml_velocity_gain"])
+    return model, settings
+
+
 def build_config(values: dict[str, Any]) -> ControllerConfig:
     """Core configuration from parameter values; raises ConfigError when invalid."""
+    ml_parts(values)
     return ControllerConfig(
         k1_nm_per_count=values["k1_nm_per_count"], k2_nm_per_count=values["k2_nm_per_count"],
         k3_nm_per_rad=values["k3_nm_per_rad"], xy_error_sign=values["xy_error_sign"],
         z_error_sign=values["z_error_sign"],
         min_peak_separation_rad=values["min_peak_separation_rad"],
-        rotation_rad_per_nm=values["rotation_rad_per_nm"])
+        rotation_rad_per_nm=values["rotation_rad_per_nm"], estimator=values["estimator"],
+        ml_iterations=int(values["ml_iterations"]), ml_velocity_gain=values["ml_velocity_gain"])
 
 
 def scan_problem(msg: PhotonScan) -> str | None:
@@ -139,6 +168,7 @@ class Tracker(Node):
         self._compensate = bool(values["delay_compensation"])
         a_xy, a_z = values["compensation_loop_gain_xy"], values["compensation_loop_gain_z"]
         self._loop_gains = [float(a_xy), float(a_xy), float(a_z)]
+        self._ml = SingleScanMl(*ml_parts(values)) if self._config.estimator == "ml" else None
 
     def _on_scan(self, msg: PhotonScan) -> None:
         if self._reaction is not None:
@@ -156,8 +186,12 @@ class Tracker(Node):
         c = msg.centre
         centre = [c.x * 1e9, c.y * 1e9, c.z * 1e9]
         locked = est.total >= self._min_counts
+        if self._ml is not None and msg.scan_index == 0:
+            self._ml.reset()
         if not locked:
             x, y, z = centre
+        elif self._ml is not None:
+            (x, y, z), _ = self._ml.command_nm(centre, msg.counts, msg.angles, msg.radius * 1e9)
         elif self._compensate:
             if self._last_command is None or msg.episode_index != self._last_episode:
                 self._last_command, self._last_episode = centre, msg.episode_index

@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dh_tracker_common.core.validation import check_range
+from dh_tracker_control.core.ml_tracker import MlSettings, MlTracker, PsfModel
 from dh_tracker_control.core.tracker import (
     ControllerConfig,
     compensated_command_nm,
@@ -102,6 +103,18 @@ def episode_trajectories_nm(config: EpisodeConfig, seeds: NDArray[np.uint64],
     return particle
 
 
+def ml_for_episode(config: EpisodeConfig, batch: int) -> MlTracker:
+    """The ML filter of an episode: its model calibrated to the episode's PSF (G, R, sigma,
+    k_theta, N_B) and its motion model to the episode's D and scan period."""
+    psf, ctrl = config.psf, config.controller
+    model = PsfModel(max(psf.peak_counts, 1e-9), psf.lobe_radius_nm, psf.lobe_sigma_nm,
+                     psf.rotation_rad_per_nm, max(psf.background_counts, 1e-9))
+    settings = MlSettings(config.motion.diffusion_um2_per_s, config.scan.period_s,
+                          ctrl.ml_iterations, ctrl.ml_max_step_nm, ctrl.ml_initial_sigma_nm,
+                          ctrl.ml_velocity_gain)
+    return MlTracker(batch, model, settings)
+
+
 def run_episodes(
     config: EpisodeConfig,
     seeds: ArrayLike,
@@ -140,6 +153,10 @@ def run_episodes(
     lag_xy, lag_z = config.stage.lag_factors(period)
     ctrl = config.controller
     stage = particle[:, 0].copy() * 0.0   # the stage starts at the origin, on the particle
+    ml = ml_for_episode(config, batch) if ctrl.estimator == "ml" else None
+    if ml is not None:
+        off_x = config.scan.scan_radius_nm * np.cos(angles)
+        off_y = config.scan.scan_radius_nm * np.sin(angles)
     acc = MetricsAccumulator(batch, config.gamma_nm)
     if record:
         rec = {
@@ -157,7 +174,9 @@ def run_episodes(
             stage = history[0] if k == 0 else history[max(1, k - delay_scans)]
         counts = measure_scan(seeds, k, stage, x_p, config.psf, config.scan)
         est = estimate(counts, angles, ctrl.min_peak_separation_rad)
-        if compensation_loop_gains is None:
+        if ml is not None:
+            command = ml.command_nm(stage, counts, off_x, off_y)
+        elif compensation_loop_gains is None:
             command = next_command_nm(stage, est, ctrl)
         else:
             if k == 0:

@@ -1,0 +1,84 @@
+"""Issue 11, item 6: the node graph in lockstep gives the batch evaluator's T per seed.
+
+For D in {1, 5, 10} and both estimator-controllers, 20 seeds run as 20 episodes of one
+lockstep graph (all four nodes in one container, the ``single`` layout, the fastest), with
+the tuned Theta of docs/REPRODUCTION.md (the ``medium`` budget), and each episode's
+tracking time (EpisodeResult) is compared with ``evaluate_batch`` on the same seeds.
+
+Expected: equal for every seed. Counts are drawn from the same counter-based streams; the
+positions cross the wire in metres (nm -> m -> nm, ~1e-7 nm), and the ML filter's
+one-scan path (numba, tracker node) and the fused kernel sum in the same order but form a
+few products differently (~1 ulp). A count can change only if its uniform lies within that
+relative error (~1e-15) of a CDF step: ~1e-15 x 30 points x 2000 scans per episode.
+The episodes are short (1 s) so the test fits a CI run; the graph's episodes start wherever
+the stage is (translation-invariant dynamics), the evaluator's at the origin.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+from conftest import GRAPH_YAML, INSTALL
+
+from dh_tracker_common import topics
+from dh_tracker_control.core.tracker import ControllerConfig
+from dh_tracker_msgs.msg import EpisodeResult
+from dh_tracker_sim.core import MotionConfig
+from dh_tracker_tuning.core import EpisodeConfig
+from dh_tracker_tuning.core.evaluator import evaluate_batch, theta_to_config
+
+SEEDS = 20
+DURATION_S = 1.0
+FIRST_SEED = 2_000_000      # the evaluation seeds of the pipeline
+#: Theta = [G, R, n, r_scan, k3] per (estimator, D) (docs/REPRODUCTION.md, medium budget)
+THETA = {
+    ("halves", 1.0): [14.558876, 1197.964978, 16.0, 952.128078, 93.081648],
+    ("halves", 5.0): [62.350752, 1199.642129, 20.0, 922.391714, 216.400638],
+    ("halves", 10.0): [44.690214, 946.825714, 17.0, 750.162851, 220.0],
+    ("ml", 1.0): [15.703402, 966.238913, 15.0, 1198.830159, 62.190681],
+    ("ml", 5.0): [104.893616, 1124.478352, 15.0, 807.183913, 62.191002],
+    ("ml", 10.0): [40.853221, 1197.740087, 20.0, 1054.138282, 62.190553],
+}
+
+
+def _params(estimator: str, d: float, theta) -> dict[str, dict]:
+    base = EpisodeConfig(motion=MotionConfig(d), duration_s=DURATION_S,
+                         controller=ControllerConfig(estimator=estimator))
+    c = theta_to_config(np.asarray(theta, dtype=float), base)
+    instrument = dict(seed=FIRST_SEED, episodes=SEEDS, episode_duration_s=DURATION_S,
+                      diffusion_um2_per_s=d, peak_counts=c.psf.peak_counts,
+                      lobe_radius_nm=c.psf.lobe_radius_nm, n_points=c.scan.n_points,
+                      scan_radius_nm=c.scan.scan_radius_nm, min_scan_subscribers=2)
+    tracker = dict(k3_nm_per_rad=c.controller.k3_nm_per_rad, estimator=estimator,
+                   ml_peak_counts=c.psf.peak_counts, ml_lobe_radius_nm=c.psf.lobe_radius_nm,
+                   ml_diffusion_um2_per_s=d)
+    # Episodes run their full length: a loss ends nothing early, so every episode boundary
+    # falls after a complete scan/command/state exchange.
+    supervisor = dict(end_episode_on_loss=False)
+    return {"instrument": instrument, "tracker": tracker, "supervisor": supervisor}, base
+
+
+@pytest.mark.parametrize("estimator", ["halves", "ml"])
+@pytest.mark.parametrize("d", [1.0, 5.0, 10.0])
+def test_graph_tracking_times_equal_the_batch_evaluator(graph, estimator, d):
+    import subprocess
+    theta = THETA[(estimator, d)]
+    params, base = _params(estimator, d, theta)
+    graph.listen(EpisodeResult, topics.EPISODE_RESULT, topics.EVENTS_QOS)
+    overrides = graph.tmp / "agreement.yaml"
+    overrides.write_text(yaml.safe_dump({n: {"ros__parameters": p} for n, p in params.items()}))
+    cmd = [str(INSTALL / "dh_tracker_bringup/lib/dh_tracker_bringup/container"),
+           "instrument", "stage", "tracker", "supervisor", "--ros-args",
+           "--params-file", str(GRAPH_YAML), "--params-file", str(overrides)]
+    log = open(graph.tmp / "single.log", "a")
+    graph.procs["single"] = subprocess.Popen(cmd, env=graph.env, stdout=log,
+                                             stderr=subprocess.STDOUT)
+    graph.wait_for(lambda: len(graph.received(topics.EPISODE_RESULT)) >= SEEDS, 240,
+                   f"{SEEDS} episode results")
+    results = sorted(graph.received(topics.EPISODE_RESULT), key=lambda m: m.seed)
+    got = np.array([m.tracking_time for m in results[:SEEDS]])
+    seeds = np.array([m.seed for m in results[:SEEDS]], dtype=np.uint64)
+    assert seeds.tolist() == list(range(FIRST_SEED, FIRST_SEED + SEEDS))
+    want = evaluate_batch(np.asarray(theta, dtype=float), base, seeds).metrics.tracking_time_s
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
