@@ -263,7 +263,8 @@ def fig4(config: Any, batch: Any, path: str | Path, title: str = "") -> Path:
     fig.suptitle(title or (f"Fig. 4: D = {config.motion.diffusion_um2_per_s:g} µm²/s, tracked "
                            f"{m.tracking_time_s[0]:.2f} s, E_xy {m.error_xy_nm[0]:.1f} nm, "
                            f"E_xyz {m.error_xyz_nm[0]:.1f} nm, "
-                           f"{m.signal_kcps_per_lobe[0]:.1f} kcps per lobe"))
+                           f"{m.count_rate_kcps[0] / 2:.1f} kcps per lobe with background "
+                           f"({m.signal_kcps_per_lobe[0]:.1f} signal)"))
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=100)
