@@ -73,6 +73,84 @@ def _mix(x):
     return z ^ (z >> _S31)
 
 
+@numba.njit(cache=True, inline="always")
+def _scan_counts(b, n, k, seed_prefix, sx, sy, sz, xpx, xpy, xpz, off_x, off_y, g_peak,
+                 radius, neg_rot, inv_two_var, background, rate, counts):
+    """Scan k of row b: the rates at its n points (dh_intensity + background, in
+    masked_scan_rates' order of operations) into ``rate``, the counts (uniforms of
+    (seed, PHOTONS, k, i), inverse CDF) into ``counts``; returns the total count."""
+    theta = neg_rot * (xpz - sz)
+    ldx = radius * np.cos(theta)
+    ldy = radius * np.sin(theta)
+    l0x = xpx + ldx
+    l0y = xpy + ldy
+    l1x = xpx - ldx
+    l1y = xpy - ldy
+    peak_rate = 0.0
+    for i in range(n):
+        px = sx + off_x[b, i]
+        py = sy + off_y[b, i]
+        dx = px - l0x
+        dy = py - l0y
+        d0 = dx * dx + dy * dy
+        dx = px - l1x
+        dy = py - l1y
+        d1 = dx * dx + dy * dy
+        r = g_peak * (np.exp((-d0) * inv_two_var) + np.exp((-d1) * inv_two_var)) \
+            + background
+        rate[i] = r
+        if r > peak_rate:
+            peak_rate = r
+    limit = int(peak_rate + 12.0 * np.sqrt(peak_rate) + 20.0)
+    prefix = _mix(seed_prefix ^ np.uint64(k))
+    total = 0
+    for i in range(n):
+        h = _mix(prefix ^ np.uint64(i))
+        u = (np.float64(h >> _S12) + 0.5) * _TWO_TO_MINUS_52
+        lam = rate[i]
+        p = np.exp(-lam)
+        cdf = p
+        c = 0
+        while u > cdf and c < limit:
+            c += 1
+            p = p * (lam / c)
+            cdf = cdf + p
+        counts[i] = c
+        total += c
+    return total
+
+
+@numba.njit(cache=True, inline="always")
+def _account(acc, alive, ex, ey, ez, total, gamma):
+    """The metrics of one scan with error (ex, ey, ez) nm: lost once the 3D error exceeds
+    gamma; while alive, its errors and counts are added to ``acc`` (SUM_FIELDS order).
+    Returns whether the row is still alive."""
+    xy = np.hypot(ex, ey)
+    xyz = np.sqrt(xy * xy + ez * ez)
+    if alive and not xyz <= gamma:
+        alive = False
+    if alive:
+        acc[0] += xy
+        acc[1] += xyz
+        acc[2] += abs(ex)
+        acc[3] += abs(ey)
+        acc[4] += abs(ez)
+        acc[5] += np.float64(total)
+    return alive
+
+
+@numba.njit(cache=True, inline="always")
+def _stage_step(sx, sy, sz, cx, cy, cz, travel_xy, travel_z, ideal, lag_xy, lag_z):
+    """The stage after command (cx, cy, cz): clipped to the travel, then the first-order
+    lag (stage_step_nm); returns the new (sx, sy, sz)."""
+    tx = min(max(cx, -travel_xy), travel_xy)
+    ty = min(max(cy, -travel_xy), travel_xy)
+    tz = min(max(cz, -travel_z), travel_z)
+    if ideal:
+        return tx, ty, tz
+    return sx + lag_xy * (tx - sx), sy + lag_xy * (ty - sy), sz + lag_z * (tz - sz)
+
+
 @numba.njit(cache=True, nogil=True)
 def _run_row(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
              table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation,
@@ -94,64 +172,24 @@ def _run_row(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_
     sz = particle[e, 0, 2] * 0.0
     alive = True
     tracked = 0
-    sum_xy = 0.0
-    sum_xyz = 0.0
-    sum_ax = 0.0
-    sum_ay = 0.0
-    sum_az = 0.0
-    sum_counts = 0.0
+    acc = np.zeros(6)          # SUM_FIELDS of this row (a local: no false sharing)
     scans = 0
     for k in range(steps):
         xpx = particle[e, k, 0]
         xpy = particle[e, k, 1]
         xpz = particle[e, k, 2]
-        # Rates (dh_intensity + background, masked_scan_rates' order of operations).
-        theta = neg_rot * (xpz - sz)
-        ldx = radius * np.cos(theta)
-        ldy = radius * np.sin(theta)
-        l0x = xpx + ldx
-        l0y = xpy + ldy
-        l1x = xpx - ldx
-        l1y = xpy - ldy
-        peak_rate = 0.0
-        for i in range(n):
-            px = sx + off_x[b, i]
-            py = sy + off_y[b, i]
-            dx = px - l0x
-            dy = py - l0y
-            d0 = dx * dx + dy * dy
-            dx = px - l1x
-            dy = py - l1y
-            d1 = dx * dx + dy * dy
-            r = g_peak * (np.exp((-d0) * inv_two_var) + np.exp((-d1) * inv_two_var)) \
-                + background
-            rate[i] = r
-            if r > peak_rate:
-                peak_rate = r
-        limit = int(peak_rate + 12.0 * np.sqrt(peak_rate) + 20.0)
-        # Counts (uniforms of (seed, PHOTONS, k, i), inverse CDF) and the half sums.
-        prefix = _mix(seed_prefix ^ np.uint64(k))
+        total = _scan_counts(b, n, k, seed_prefix, sx, sy, sz, xpx, xpy, xpz, off_x, off_y,
+                             g_peak, radius, neg_rot, inv_two_var, background, rate, counts)
+        # The half sums and the peak point, over the counts in point order.
         e_x = 0.0
         e_y = 0.0
-        total = 0
         first = 0
         best = -1
         for i in range(n):
-            h = _mix(prefix ^ np.uint64(i))
-            u = (np.float64(h >> _S12) + 0.5) * _TWO_TO_MINUS_52
-            lam = rate[i]
-            p = np.exp(-lam)
-            cdf = p
-            c = 0
-            while u > cdf and c < limit:
-                c += 1
-                p = p * (lam / c)
-                cdf = cdf + p
-            counts[i] = c
+            c = counts[i]
             fc = np.float64(c)
             e_x += sign_x[b, i] * fc
             e_y += sign_y[b, i] * fc
-            total += c
             if c > best:
                 best = c
                 first = i
@@ -168,44 +206,17 @@ def _run_row(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_
         cx = sx + k1 * e_x
         cy = sy + k2 * e_y
         cz = sz + k3 * theta_hat
-        ex = sx - xpx
-        ey = sy - xpy
-        ez = sz - xpz
-        xy = np.hypot(ex, ey)
-        xyz = np.sqrt(xy * xy + ez * ez)
+        alive = _account(acc, alive, sx - xpx, sy - xpy, sz - xpz, total, gamma)
         scans = k + 1
-        if alive and not xyz <= gamma:
-            alive = False
         if alive:
             tracked += 1
-            sum_xy += xy
-            sum_xyz += xyz
-            sum_ax += abs(ex)
-            sum_ay += abs(ey)
-            sum_az += abs(ez)
-            sum_counts += np.float64(total)
         elif scans >= min_scans:
             break
-        # Stage: clip the command to the travel, then the lag (stage_step_nm).
-        tx = min(max(cx, -travel_xy), travel_xy)
-        ty = min(max(cy, -travel_xy), travel_xy)
-        tz = min(max(cz, -travel_z), travel_z)
-        if ideal:
-            sx = tx
-            sy = ty
-            sz = tz
-        else:
-            sx = sx + lag_xy * (tx - sx)
-            sy = sy + lag_xy * (ty - sy)
-            sz = sz + lag_z * (tz - sz)
+        sx, sy, sz = _stage_step(sx, sy, sz, cx, cy, cz, travel_xy, travel_z, ideal, lag_xy,
+                                 lag_z)
     tracked_out[b] = tracked
     alive_out[b] = alive
-    sums_out[b, 0] = sum_xy
-    sums_out[b, 1] = sum_xyz
-    sums_out[b, 2] = sum_ax
-    sums_out[b, 3] = sum_ay
-    sums_out[b, 4] = sum_az
-    sums_out[b, 5] = sum_counts
+    sums_out[b, :] = acc
     scans_out[b] = scans
 
 
@@ -253,12 +264,7 @@ def _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, si
     sz = particle[e, 0, 2] * 0.0
     alive = True
     tracked = 0
-    sum_xy = 0.0
-    sum_xyz = 0.0
-    sum_ax = 0.0
-    sum_ay = 0.0
-    sum_az = 0.0
-    sum_counts = 0.0
+    acc = np.zeros(6)          # SUM_FIELDS of this row (a local: no false sharing)
     scans = 0
     iterations = int(ml_par[0])
     max_step = ml_par[1]
@@ -287,46 +293,8 @@ def _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, si
         xpx = particle[e, k, 0]
         xpy = particle[e, k, 1]
         xpz = particle[e, k, 2]
-        # Rates (dh_intensity + background, masked_scan_rates' order of operations).
-        theta = neg_rot * (xpz - sz)
-        ldx = radius * np.cos(theta)
-        ldy = radius * np.sin(theta)
-        l0x = xpx + ldx
-        l0y = xpy + ldy
-        l1x = xpx - ldx
-        l1y = xpy - ldy
-        peak_rate = 0.0
-        for i in range(n):
-            px = sx + off_x[b, i]
-            py = sy + off_y[b, i]
-            dx = px - l0x
-            dy = py - l0y
-            d0 = dx * dx + dy * dy
-            dx = px - l1x
-            dy = py - l1y
-            d1 = dx * dx + dy * dy
-            r = g_peak * (np.exp((-d0) * inv_two_var) + np.exp((-d1) * inv_two_var)) \
-                + background
-            rate[i] = r
-            if r > peak_rate:
-                peak_rate = r
-        limit = int(peak_rate + 12.0 * np.sqrt(peak_rate) + 20.0)
-        # Counts (uniforms of (seed, PHOTONS, k, i), inverse CDF) and the half sums.
-        prefix = _mix(seed_prefix ^ np.uint64(k))
-        total = 0
-        for i in range(n):
-            h = _mix(prefix ^ np.uint64(i))
-            u = (np.float64(h >> _S12) + 0.5) * _TWO_TO_MINUS_52
-            lam = rate[i]
-            p = np.exp(-lam)
-            cdf = p
-            c = 0
-            while u > cdf and c < limit:
-                c += 1
-                p = p * (lam / c)
-                cdf = cdf + p
-            counts[i] = c
-            total += c
+        total = _scan_counts(b, n, k, seed_prefix, sx, sy, sz, xpx, xpy, xpz, off_x, off_y,
+                             g_peak, radius, neg_rot, inv_two_var, background, rate, counts)
         # ML: prior from the last posterior, Fisher scoring on all n counts (ml_tracker).
         if first_scan:
             mu[0] = 0.0
@@ -414,44 +382,17 @@ def _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, si
         cx = hx + vx
         cy = hy + vy
         cz = hz + vz
-        ex = sx - xpx
-        ey = sy - xpy
-        ez = sz - xpz
-        xy = np.hypot(ex, ey)
-        xyz = np.sqrt(xy * xy + ez * ez)
+        alive = _account(acc, alive, sx - xpx, sy - xpy, sz - xpz, total, gamma)
         scans = k + 1
-        if alive and not xyz <= gamma:
-            alive = False
         if alive:
             tracked += 1
-            sum_xy += xy
-            sum_xyz += xyz
-            sum_ax += abs(ex)
-            sum_ay += abs(ey)
-            sum_az += abs(ez)
-            sum_counts += np.float64(total)
         elif scans >= min_scans:
             break
-        # Stage: clip the command to the travel, then the lag (stage_step_nm).
-        tx = min(max(cx, -travel_xy), travel_xy)
-        ty = min(max(cy, -travel_xy), travel_xy)
-        tz = min(max(cz, -travel_z), travel_z)
-        if ideal:
-            sx = tx
-            sy = ty
-            sz = tz
-        else:
-            sx = sx + lag_xy * (tx - sx)
-            sy = sy + lag_xy * (ty - sy)
-            sz = sz + lag_z * (tz - sz)
+        sx, sy, sz = _stage_step(sx, sy, sz, cx, cy, cz, travel_xy, travel_z, ideal, lag_xy,
+                                 lag_z)
     tracked_out[b] = tracked
     alive_out[b] = alive
-    sums_out[b, 0] = sum_xy
-    sums_out[b, 1] = sum_xyz
-    sums_out[b, 2] = sum_ax
-    sums_out[b, 3] = sum_ay
-    sums_out[b, 4] = sum_az
-    sums_out[b, 5] = sum_counts
+    sums_out[b, :] = acc
     scans_out[b] = scans
 
 
