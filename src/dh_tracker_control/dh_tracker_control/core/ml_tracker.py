@@ -44,6 +44,7 @@ __all__ = [
     "crb_nm",
     "expected_and_gradient",
     "fisher_information",
+    "inverse3_into",
     "map_offset",
 ]
 
@@ -297,8 +298,11 @@ def _scan_step(counts, qx, qy, centre, x_hat, cov, vel, first, g, big_r, inv_var
         command[r] = x_hat[r] + vel[r]
 
 
-def _inv3_py(m, out):
-    """Inverse of a 3x3 matrix by the adjugate (``out`` may be ``m``)."""
+def inverse3_into(m, out):
+    """Inverse of a 3x3 matrix by the adjugate into ``out`` (``out`` may be ``m``).
+
+    Plain element arithmetic, so numba compiles it as it is: the node's one-scan path and
+    the fused evaluator's ML rows (dh_tracker_tuning.core.kernels) both use this one."""
     c00 = m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]
     c01 = m[1, 2] * m[2, 0] - m[1, 0] * m[2, 2]
     c02 = m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]
@@ -320,6 +324,9 @@ def _inv3_py(m, out):
     out[2, 2] = c22 * inv_det
 
 
+#: what _scan_step calls: the plain function, or its numba build once _compiled_step ran
+_inv3_py = inverse3_into
+
 _COMPILED: list = []
 
 
@@ -333,7 +340,7 @@ def _compiled_step():
             _COMPILED.append(_scan_step)
         else:
             global _inv3_py
-            _inv3_py = numba.njit(cache=True)(_inv3_py)
+            _inv3_py = numba.njit(cache=True)(inverse3_into)
             _COMPILED.append(numba.njit(cache=True)(_scan_step))
     return _COMPILED[0]
 

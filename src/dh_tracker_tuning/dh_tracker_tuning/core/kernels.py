@@ -47,6 +47,8 @@ import numba
 import numpy as np
 from numba import prange
 
+from dh_tracker_control.core.ml_tracker import inverse3_into
+
 __all__ = ["CHUNK_ROWS", "SUM_FIELDS", "max_threads", "run_rows"]
 
 #: Rows a thread takes at a time (dynamic scheduling).
@@ -220,28 +222,8 @@ def _run_row(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_
     scans_out[b] = scans
 
 
-@numba.njit(cache=True, inline="always")
-def _inv3(m, out):
-    """Inverse of a 3x3 matrix by the adjugate (out may be m)."""
-    c00 = m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]
-    c01 = m[1, 2] * m[2, 0] - m[1, 0] * m[2, 2]
-    c02 = m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]
-    c10 = m[0, 2] * m[2, 1] - m[0, 1] * m[2, 2]
-    c11 = m[0, 0] * m[2, 2] - m[0, 2] * m[2, 0]
-    c12 = m[0, 1] * m[2, 0] - m[0, 0] * m[2, 1]
-    c20 = m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]
-    c21 = m[0, 2] * m[1, 0] - m[0, 0] * m[1, 2]
-    c22 = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
-    inv_det = 1.0 / (m[0, 0] * c00 + m[0, 1] * c01 + m[0, 2] * c02)
-    out[0, 0] = c00 * inv_det
-    out[0, 1] = c10 * inv_det
-    out[0, 2] = c20 * inv_det
-    out[1, 0] = c01 * inv_det
-    out[1, 1] = c11 * inv_det
-    out[1, 2] = c21 * inv_det
-    out[2, 0] = c02 * inv_det
-    out[2, 1] = c12 * inv_det
-    out[2, 2] = c22 * inv_det
+#: 3x3 inverse by the adjugate, the ML tracker's own (one copy for node and evaluator)
+_inv3 = numba.njit(cache=True, inline="always")(inverse3_into)
 
 
 @numba.njit(cache=True, nogil=True)
