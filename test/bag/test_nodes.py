@@ -55,22 +55,6 @@ def test_graph_record_keeps_every_message_and_splits_episodes(graph_harness, tmp
     np.testing.assert_allclose(episodes.trajectories_nm, want.trajectories_nm, atol=1e-6)
 
 
-def _find_child(parent_pid: int, needle: str, timeout_s: float = 60.0) -> int:
-    """The pid of a child process of ``parent_pid`` whose command line contains ``needle``."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        for pid in filter(str.isdigit, os.listdir("/proc")):
-            try:
-                stat = open(f"/proc/{pid}/stat").read()
-                cmd = open(f"/proc/{pid}/cmdline").read()
-            except OSError:
-                continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == parent_pid and needle in cmd:
-                return int(pid)
-        time.sleep(0.02)
-    raise AssertionError(f"no child {needle} of {parent_pid}")
-
-
 def test_graph_record_keeps_every_message_from_a_stalled_recorder(graph_harness, tmp_path):
     """The former flaky `/clock 997 >= 1000`: a recorder descheduled for a few ms on a busy
     machine lost /clock samples, whose writer kept only 10 (the loop topics keep 1000) and had
@@ -82,7 +66,7 @@ def test_graph_record_keeps_every_message_from_a_stalled_recorder(graph_harness,
                              "--record", str(bag), "--timeout-s", "150"], env=g.env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        rec = _find_child(proc.pid, "recorder")
+        rec = graph_harness.child_pid(proc.pid, "recorder")
         stalls = 0
         while proc.poll() is None:
             try:

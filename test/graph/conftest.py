@@ -88,6 +88,23 @@ class Graph:
         logs = "\n".join(f"--- {n}\n{self.log(n)[-2000:]}" for n in self.procs)
         raise AssertionError(f"timed out after {timeout_s} s waiting for {what}\n{logs}")
 
+    @staticmethod
+    def child_pid(parent_pid: int, needle: str, timeout_s: float = 60.0) -> int:
+        """The pid of a child process of ``parent_pid`` whose command line contains
+        ``needle`` (waits up to ``timeout_s`` for it to appear)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for pid in filter(str.isdigit, os.listdir("/proc")):
+                try:
+                    stat = open(f"/proc/{pid}/stat").read()
+                    cmd = open(f"/proc/{pid}/cmdline").read()
+                except OSError:
+                    continue
+                if int(stat.rsplit(")", 1)[1].split()[1]) == parent_pid and needle in cmd:
+                    return int(pid)
+            time.sleep(0.02)
+        raise AssertionError(f"no child {needle} of {parent_pid}")
+
     def stop(self, name: str | None = None) -> None:
         names = [name] if name else list(self.procs)
         for n in names:

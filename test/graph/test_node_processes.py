@@ -225,27 +225,12 @@ def test_the_graph_command_checks_params_files_before_starting(graph, tmp_path, 
         assert time.monotonic() - started < 20          # no node was started
 
 
-def _child(parent_pid: int, needle: str, timeout_s: float = 60.0) -> int:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        for pid in filter(str.isdigit, os.listdir("/proc")):
-            try:
-                stat = open(f"/proc/{pid}/stat").read()
-                cmd = open(f"/proc/{pid}/cmdline").read()
-            except OSError:
-                continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == parent_pid and needle in cmd:
-                return int(pid)
-        time.sleep(0.05)
-    raise AssertionError(f"no child {needle} of {parent_pid}")
-
-
 def test_the_graph_names_a_killed_node_and_its_signal(graph, tmp_path):
     proc = subprocess.Popen([str(_exe("dh_tracker_bringup", "graph")), "--duration-s", "1000",
                              "--timeout-s", "120"], env=graph.env, cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        tracker = _child(proc.pid, "dh_tracker_control/tracker")
+        tracker = graph.child_pid(proc.pid, "dh_tracker_control/tracker")
         time.sleep(3.0)
         os.kill(tracker, signal.SIGKILL)
         _, err = proc.communicate(timeout=60)
@@ -272,7 +257,7 @@ def test_ctrl_c_on_the_graph_command_stops_every_node_cleanly(graph, tmp_path, l
                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
     try:
-        _child(proc.pid, "instrument" if layout == "separate" else "container")
+        graph.child_pid(proc.pid, "instrument" if layout == "separate" else "container")
         time.sleep(4.0)                                   # mid-episode
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=60)
