@@ -14,6 +14,8 @@ tuner:
     # Algorithm 1 (the paper's settings)
     swarm_size: 64
     max_iter: 150
+    stall_iterations: 20          # stop when J improved < function_tolerance in 20 iterations
+    function_tolerance: 1.0e-6    # (MATLAB particleswarm's defaults; 0 iterations: off)
     rho_star: 0.9
     max_restarts: 3
     t_val_s: 0.0                  # 0: 9 s for D <= 7 um^2/s, else 1 s

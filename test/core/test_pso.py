@@ -9,7 +9,7 @@ import pytest
 from dh_tracker_sim.core import ConfigError, MotionConfig
 from dh_tracker_tuning.core import EpisodeConfig
 from dh_tracker_tuning.core.algorithm1 import PAPER_BOUNDS, TuneConfig, objective_j, tune
-from dh_tracker_tuning.core.pso import minimize_pso
+from dh_tracker_tuning.core.pso import minimize_pso, stalled
 from dh_tracker_tuning.core.refine import refine
 
 
@@ -81,6 +81,60 @@ class InterruptError(Exception):
     pass
 
 
+def test_stall_rule_matches_matlab_particleswarm():
+    # |f[k-S] - f[k]| / max(1, |f[k]|) < tol, only once more than S iterations have run
+    assert not stalled([5.0] * 3, 3, 1e-6)                 # S iterations: not yet
+    assert stalled([5.0] * 4, 3, 1e-6)
+    assert not stalled([5.0, 4.0, 4.0, 4.0], 3, 1e-6)      # improved inside the window
+    assert stalled([5.0, 4.0, 4.0, 4.0, 4.0], 3, 1e-6)
+    # below 1 in magnitude the change is absolute, above it relative
+    assert stalled([1e-7, 1e-7, 0.0], 2, 1e-6) and not stalled([3e-6, 0.0, 0.0], 2, 1e-6)
+    assert stalled([1e6 + 0.5, 1e6, 1e6], 2, 1e-6) and not stalled([1e6 + 2, 1e6, 1e6], 2, 1e-6)
+    assert not stalled([np.inf, np.inf, np.inf], 1, 1e-6)  # nothing finite found yet
+    assert not stalled([5.0] * 50, 0, 1e-6)                # 0: off
+
+
+def test_stall_stop_ends_a_converged_swarm_and_only_then():
+    # a flat objective: the best value never changes, so the run stops after S + 1 iterations
+    flat = minimize_pso(lambda x: np.ones(len(x)), [(0.0, 1.0)] * 2, rng=3, swarm_size=6,
+                        max_iter=100, velocity_tol=0.0, stall_iterations=5)
+    assert flat.nit == 6 and flat.success and "stalled" in flat.message
+    # a strictly improving objective never stalls: f = -iteration count
+    calls = {"n": 0}
+
+    def improving(x):
+        calls["n"] += 1
+        return np.full(len(x), -float(calls["n"]))
+
+    res = minimize_pso(improving, [(0.0, 1.0)] * 2, rng=3, swarm_size=6, max_iter=30,
+                       velocity_tol=0.0, stall_iterations=5)
+    assert res.nit == 30 and not res.success
+    # the sphere stops by stalling before the cap and still finds its optimum
+    sph = minimize_pso(sphere, [(-2.0, 3.0)] * 2, rng=1, swarm_size=32, max_iter=1000,
+                       velocity_tol=0.0, stall_iterations=20, function_tolerance=1e-12)
+    assert sph.success and "stalled" in sph.message and sph.nit < 1000
+    np.testing.assert_allclose(sph.x, 0.3, atol=1e-5)
+
+
+def test_stall_stop_resumes_to_the_identical_result(tmp_path):
+    path = tmp_path / "swarm.json"
+    kwargs = dict(swarm_size=8, max_iter=500, velocity_tol=0.0, stall_iterations=10,
+                  function_tolerance=1e-9)
+    full = minimize_pso(rosenbrock, [(-2.0, 2.0)] * 2, rng=11, **kwargs)
+    assert full.success and full.nit < 500
+
+    def stop_early(info):
+        if info.nit == full.nit - 3:
+            raise InterruptError
+
+    with pytest.raises(InterruptError):
+        minimize_pso(rosenbrock, [(-2.0, 2.0)] * 2, rng=11, callback=stop_early,
+                     checkpoint=path, **kwargs)
+    resumed = minimize_pso(rosenbrock, [(-2.0, 2.0)] * 2, rng=11, checkpoint=path, **kwargs)
+    assert resumed.nit == full.nit and resumed.message == full.message
+    np.testing.assert_array_equal(resumed.history, full.history)
+
+
 def test_checkpoint_resume_gives_the_identical_result(tmp_path):
     path = tmp_path / "swarm.json"
     kwargs = dict(integrality=[False, True, False], swarm_size=12, max_iter=15,
@@ -141,6 +195,8 @@ def test_callback_can_stop_the_run():
     ([(0.0, 1.0)], {"max_iter": 0}, r"max_iter = 0 is too small; expected an integer >= 1"),
     ([(0.0, 1.0)], {"swarm_size": 2.5}, r"swarm_size = 2.5 is not an integer"),
     ([(0.0, 1.0)], {"velocity_tol": -1.0}, r"velocity_tol = -1.0 is out of range"),
+    ([(0.0, 1.0)], {"stall_iterations": -1}, r"stall_iterations = -1 is too small"),
+    ([(0.0, 1.0)], {"function_tolerance": -1e-6}, r"function_tolerance = -1e-06 is out of"),
     ([(0.0, 1.0)], {"rng": "seed"}, r"rng = 'seed' is invalid"),
     ([(0.0, 1.0)], {"x0": [[2.0]]}, r"x0 = \[\[2.0\]\] is not inside the bounds"),
 ])

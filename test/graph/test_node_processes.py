@@ -189,7 +189,7 @@ def test_sigint_ends_the_player_and_the_tuner_with_status_0(graph, tmp_path):
     tuner_yaml.write_text(yaml.safe_dump({"tuner": {"ros__parameters": {
         "output_dir": str(tmp_path / "tuning"), "executor": "serial", "backend": "numpy",
         "duration_s": 0.05, "n_train_episodes": 2, "swarm_size": 4, "max_iter": 100000,
-        "velocity_tol": 0.0}}}))
+        "velocity_tol": 0.0, "stall_iterations": 0}}}))
     procs, logs = {}, {}
     for name, cmd in {
         "player": _command("dh_tracker_bag", "player", "player")

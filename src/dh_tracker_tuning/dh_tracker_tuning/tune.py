@@ -92,6 +92,10 @@ OPTIONS: tuple[Option, ...] = (
     Option("swarm_size", 64, "PSO particles", 2, 10**6),
     Option("max_iter", 150, "PSO iterations at most", 1, 10**6),
     Option("velocity_tol", 1e-4, "stop when max |v| / width falls below this", 0.0, 1e3),
+    Option("stall_iterations", 20, "stop when the best J improved by less than "
+           "function_tolerance over this many iterations (MATLAB particleswarm's rule; 0: off)",
+           0, 10**6),
+    Option("function_tolerance", 1e-6, "stall tolerance, relative to max(1, |J|)", 0.0, 1e3),
     Option("inertia", 0.7298, "PSO inertia w", -1.0, 1.0),
     Option("cognitive", 1.49618, "PSO cognitive coefficient c1", 0.0, 10.0),
     Option("social", 1.49618, "PSO social coefficient c2", 0.0, 10.0),
@@ -117,7 +121,8 @@ _BOUND_OPTIONS = ("bounds_G", "bounds_R_nm", "bounds_n_points", "bounds_r_scan_n
                   "bounds_k3_nm_per_rad")
 _TUNE_FIELDS = ("alpha", "lambda_std", "geometry_reading", "n_train_episodes",
                 "train_seed_start", "n_val_episodes", "val_seed_start", "rho_star",
-                "max_restarts", "swarm_size", "max_iter", "velocity_tol", "inertia",
+                "max_restarts", "swarm_size", "max_iter", "velocity_tol", "stall_iterations",
+                "function_tolerance", "inertia",
                 "cognitive", "social", "max_velocity", "seed_swarm_with_base", "refine",
                 "refine_method", "refine_maxfev", "pso_seed", "backend")
 

@@ -93,6 +93,10 @@ class TuneConfig:
         max_restarts: R_max, PSO restarts while rho < rho* (paper: 3).
         swarm_size, max_iter, velocity_tol, inertia, cognitive, social, max_velocity:
             PSO settings (paper: 64 particles, 150 iterations).
+        stall_iterations, function_tolerance: the PSO's stall stop (MATLAB
+            ``particleswarm``'s defaults, 20 and 1e-6: the paper's "swarm converged"
+            reading, docs/tuning.md); ``stall_iterations = 0`` runs to ``max_iter`` unless
+            the velocities collapse.
         seed_swarm_with_base: put the base configuration's Theta (clipped to the bounds)
             into the first swarm.
         refine: run the local refinement after each PSO.
@@ -122,6 +126,8 @@ class TuneConfig:
     swarm_size: int = 64
     max_iter: int = 150
     velocity_tol: float = 1e-4
+    stall_iterations: int = 20
+    function_tolerance: float = 1e-6
     inertia: float = 0.7298
     cognitive: float = 1.49618
     social: float = 1.49618
@@ -171,6 +177,8 @@ class TuneConfig:
         check_int_range("swarm_size", self.swarm_size, 2, 10**6)
         check_int_range("max_iter", self.max_iter, 1, 10**6)
         check_range("velocity_tol", self.velocity_tol, 0.0, 1e3)
+        check_int_range("stall_iterations", self.stall_iterations, 0, 10**6)
+        check_range("function_tolerance", self.function_tolerance, 0.0, 1e3)
         check_range("inertia", self.inertia, -1.0, 1.0)
         check_range("cognitive", self.cognitive, 0.0, 10.0)
         check_range("social", self.social, 0.0, 10.0)
@@ -631,6 +639,7 @@ def tune(
             max_iter=cfg.max_iter, rng=np.random.default_rng([cfg.pso_seed, attempt]),
             callback=on_iteration, inertia=cfg.inertia, cognitive=cfg.cognitive,
             social=cfg.social, max_velocity=cfg.max_velocity, velocity_tol=cfg.velocity_tol,
+            stall_iterations=cfg.stall_iterations, function_tolerance=cfg.function_tolerance,
             x0=base_theta if cfg.seed_swarm_with_base and attempt == 0 else None,
             checkpoint=pso_path, resume=resume, checkpoint_key=f"{key}/attempt{attempt}")
         if stop["requested"]:

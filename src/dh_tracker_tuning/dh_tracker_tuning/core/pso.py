@@ -4,6 +4,11 @@ The objective takes the whole swarm at once (``(P, D) -> (P,)``), which is what 
 evaluator wants. Integer dimensions are rounded when evaluated, positions are clipped to the
 bounds, and the full state can be checkpointed after every iteration and resumed to the
 identical result.
+
+Two stopping rules besides the iteration cap: the swarm's velocities collapsing
+(``velocity_tol``), and MATLAB ``particleswarm``'s stall rule (``stall_iterations``,
+``function_tolerance``): the best value improved by less than the tolerance over the last
+``stall_iterations`` iterations, relative to ``max(1, |best|)``.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 from .checkpoint import restore_rng, rng_state, write_atomic
 from .search_space import as_generator, check_bounds, check_count, check_integrality, check_real
 
-__all__ = ["PsoIteration", "PsoResult", "minimize_pso"]
+__all__ = ["PsoIteration", "PsoResult", "minimize_pso", "stalled"]
 
 Array = NDArray[np.float64]
 
@@ -41,7 +46,8 @@ class PsoResult:
         fun: objective at ``x``.
         nit: iterations run (swarm evaluations), including those before a resume.
         nfev: objective evaluations (particles evaluated).
-        success: True if the swarm's velocities collapsed (converged).
+        success: True if the swarm converged (its velocities collapsed, or its best value
+            stalled).
         message: why it stopped.
         history: best objective after each iteration, shape ``(nit,)``.
         resumed_at: iteration the run was resumed from (0 for a fresh run).
@@ -153,6 +159,23 @@ def _load_checkpoint(path: Path,
 
 # --------------------------------------------------------------------------- PSO
 
+def stalled(history: list[float] | Array, stall_iterations: int,
+            function_tolerance: float) -> bool:
+    """MATLAB ``particleswarm``'s stall rule on a best-value history (one per iteration).
+
+    True when ``stall_iterations`` > 0, more than that many iterations have run, and
+    ``|f[k - S] - f[k]| / max(1, |f[k]|) < function_tolerance`` with f the best value after
+    each iteration, k the last and S = ``stall_iterations`` (a non-finite value in the
+    window never stalls).
+    """
+    if stall_iterations <= 0 or len(history) <= stall_iterations:
+        return False
+    now, then = float(history[-1]), float(history[-1 - stall_iterations])
+    if not (math.isfinite(now) and math.isfinite(then)):
+        return False
+    return abs(then - now) / max(1.0, abs(now)) < function_tolerance
+
+
 def _evaluable(positions: Array, integrality: NDArray[np.bool_], int_low: Array,
                int_high: Array) -> Array:
     """Positions as evaluated: integer dimensions rounded (half to even) into range."""
@@ -177,6 +200,8 @@ def minimize_pso(
     max_velocity: float = 0.5,
     initial_velocity: float = 0.1,
     velocity_tol: float = 1e-4,
+    stall_iterations: int = 0,
+    function_tolerance: float = 1e-6,
     x0: ArrayLike | None = None,
     checkpoint: str | os.PathLike[str] | None = None,
     resume: bool = True,
@@ -207,14 +232,18 @@ def minimize_pso(
         max_velocity: velocity clip, fraction of the bound width (> 0).
         initial_velocity: initial velocities uniform in +/- this fraction of the width.
         velocity_tol: stop when max |v| / width < this (velocities collapsed).
+        stall_iterations, function_tolerance: stop when the best value improved by less
+            than ``function_tolerance`` (relative to max(1, |best|)) over the last
+            ``stall_iterations`` iterations (:func:`stalled`; MATLAB's defaults are 20 and
+            1e-6); 0 turns the rule off.
         x0: optional initial positions for the first particles, shape ``(k, D)`` or
             ``(D,)``, k <= P, inside the bounds; the rest are uniform in the box.
         checkpoint: file to write the full state to (JSON, atomically) after every
             iteration.
         resume: with an existing ``checkpoint`` of the same problem, continue from it; the
             result is identical to an uninterrupted run. ``rng`` and ``x0`` are then
-            ignored (the generator's state comes from the checkpoint); ``max_iter`` may
-            differ (a run can be extended).
+            ignored (the generator's state comes from the checkpoint); ``max_iter`` and
+            the stall settings may differ (a run can be extended).
         checkpoint_key: identifies the objective (which the checkpoint cannot check
             itself); a checkpoint written with another key is refused.
 
@@ -236,6 +265,8 @@ def minimize_pso(
     max_velocity = check_real("max_velocity", max_velocity, 0.0, low_open=True)
     initial_velocity = check_real("initial_velocity", initial_velocity)
     velocity_tol = check_real("velocity_tol", velocity_tol)
+    stall_iterations = check_count("stall_iterations", stall_iterations, 0)
+    function_tolerance = check_real("function_tolerance", function_tolerance)
     width = high - low
     int_low = np.ceil(low[integ])
     int_high = np.floor(high[integ])
@@ -273,7 +304,9 @@ def minimize_pso(
         resumed_at = 0
 
     stopped_by_callback = False
-    while not state.collapsed and state.nit < max_iter and not stopped_by_callback:
+    is_stalled = stalled(state.history, stall_iterations, function_tolerance)
+    while (not state.collapsed and not is_stalled and state.nit < max_iter
+           and not stopped_by_callback):
         evaluated = _evaluable(state.positions, integ, int_low, int_high)
         values = np.asarray(func(evaluated.copy()), dtype=float)
         if values.shape != (swarm_size,):
@@ -304,6 +337,7 @@ def minimize_pso(
         state.positions = np.clip(moved, low, high)
         state.velocities = np.where(outside, 0.0, velocities)
         state.collapsed = speed < velocity_tol
+        is_stalled = stalled(state.history, stall_iterations, function_tolerance)
 
         if path is not None:
             _save_checkpoint(path, problem, state, gen)
@@ -314,6 +348,9 @@ def minimize_pso(
 
     if state.collapsed:
         success, message = True, "Swarm velocities collapsed below velocity_tol."
+    elif is_stalled:
+        success, message = True, (f"Best value changed by less than function_tolerance over "
+                                  f"the last {stall_iterations} iterations (stalled).")
     elif stopped_by_callback:
         success, message = False, "Stopped by the callback."
     else:

@@ -305,7 +305,10 @@ def evaluate_one(options: EvaluateOptions, estimator: str, d: float, out: Path,
         tuning.update(j=result.j, rho=result.rho, success=bool(result.success),
                       evaluations=result.evaluations, train_sources=[os.path.relpath(x, out)
                                                                       for x in train.sources[:3]],
-                      n_train_episodes=train.n_episodes, theta_tuned=theta.tolist())
+                      n_train_episodes=train.n_episodes, theta_tuned=theta.tolist(),
+                      attempts=[{"pso_iterations": a.pso.nit, "pso_stop": a.pso.message,
+                                 "j": a.j, "rho": a.validation.rho}
+                                for a in result.attempts])
     eval_base = _base(d, options, estimator, options.t_max_s)
     period = eval_base.scan.period_s
     matched = None
