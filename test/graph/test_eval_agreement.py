@@ -11,7 +11,9 @@ one-scan path (numba, tracker node) and the fused kernel sum in the same order b
 few products differently (~1 ulp). A count can change only if its uniform lies within that
 relative error (~1e-15) of a CDF step: ~1e-15 x 30 points x 2000 scans per episode.
 The episodes are short (1 s) so the test fits a CI run; the graph's episodes start wherever
-the stage is (translation-invariant dynamics), the evaluator's at the origin.
+the stage is (translation-invariant dynamics), the evaluator's at the origin. A lost episode
+is ended early (the supervisor's ``end_episode_on_loss``), so the episode boundaries also
+exercise a stage answer still in flight when the next episode starts.
 """
 
 from __future__ import annotations
@@ -53,9 +55,9 @@ def _params(estimator: str, d: float, theta) -> dict[str, dict]:
     tracker = dict(k3_nm_per_rad=c.controller.k3_nm_per_rad, estimator=estimator,
                    ml_peak_counts=c.psf.peak_counts, ml_lobe_radius_nm=c.psf.lobe_radius_nm,
                    ml_diffusion_um2_per_s=d)
-    # Episodes run their full length: a loss ends nothing early, so every episode boundary
-    # falls after a complete scan/command/state exchange.
-    supervisor = dict(end_episode_on_loss=False)
+    # The supervisor's default ends an episode once it is lost, while the stage's answer to
+    # the last scan is still in flight: the next episode must not take it for its own.
+    supervisor = dict(end_episode_on_loss=True)
     return {"instrument": instrument, "tracker": tracker, "supervisor": supervisor}, base
 
 

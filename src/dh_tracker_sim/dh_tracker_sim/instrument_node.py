@@ -254,6 +254,13 @@ class Instrument(Node):
 
     def _end_episode(self) -> None:
         self._running = False
+        if self._lockstep and self._pending_ns >= 0:
+            # Ended early (supervisor's end_episode_on_loss): the stage's answer to the last
+            # scan is still in flight, stamped with that scan's time. Skip that time so the
+            # next episode's first scan gets a stamp of its own; else the late answer would
+            # be taken for the new scan's, and scan 1 measured at the old episode's command.
+            self._total_scans += 1
+            self._pending_ns = -1
         self._publish_event(EpisodeEvent.EVENT_END)
         fresh = (f", {self.fresh_scans} of {max(self._k - 1, 0)} scans on the state answering "
                  f"the previous scan, {self.scans_dropped} dropped" if not self._lockstep else "")
