@@ -175,7 +175,19 @@ def test_params_file_skips_tuning(tmp_path, tiny):
     assert rows[0]["theta"] == [22.565, 1200, 15, 971.9, 62.19]
 
 
+def test_max_iter_caps_the_budgets_pso_and_is_recorded(tmp_path, tiny):
+    opts = _options(tmp_path / "o", diffusions=(1.0,), estimators=("halves",), max_iter=1)
+    rows = pl.run_evaluation(opts)
+    attempts = rows[0]["tuning"]["attempts"]
+    assert [a["pso_iterations"] for a in attempts] == [1]           # the budget's cap is 2
+    assert "Maximum number of iterations" in attempts[0]["pso_stop"]
+    data = json.loads((tmp_path / "o" / "results.json").read_text())
+    assert data["budget"]["max_iter"] == 1 and data["options"]["max_iter"] == 1
+    assert opts.key() != _options(tmp_path / "o", diffusions=(1.0,)).key()
+
+
 @pytest.mark.parametrize("argv, message", [
+    (["--max-iter", "-1"], "max_iter = -1 is invalid; expected an integer >= 1, or 0"),
     (["--diffusions", ""], "diffusions = [] is empty; expected at least one D"),
     (["--n-trajectories", "0"], "n_trajectories = 0 is invalid; expected an integer >= 2"),
     (["--budget", "huge"], "budget = 'huge' is invalid"),

@@ -43,6 +43,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--t-max-s", type=float, default=d.t_max_s, help="evaluation length, s")
     p.add_argument("--gamma-nm", type=float, default=d.gamma_nm, help="loss threshold, nm")
     p.add_argument("--budget", default=d.budget, help=f"tuning budget: {sorted(BUDGETS)}")
+    p.add_argument("--max-iter", type=int, default=d.max_iter,
+                   help="PSO iterations at most, in place of the budget's (0: the budget's)")
     p.add_argument("--estimators", default=",".join(d.estimators),
                    help="estimator-controllers: halves (paper), ml")
     p.add_argument("--episodes", default=d.episodes,
@@ -145,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
         options = EvaluateOptions(
             out=args.out, diffusions=_floats(args.diffusions, "diffusions"),
             n_trajectories=args.n_trajectories, t_max_s=args.t_max_s, gamma_nm=args.gamma_nm,
-            budget=args.budget,
+            budget=args.budget, max_iter=args.max_iter,
             estimators=tuple(x.strip() for x in args.estimators.split(",") if x.strip()),
             episodes=args.episodes, params_file=args.params_file,
             trajectories=args.trajectories,

@@ -93,6 +93,7 @@ class EvaluateOptions:
     t_max_s: float = 30.0
     gamma_nm: float = 500.0
     budget: str = "quick"
+    max_iter: int = 0             # PSO iterations at most; 0: the budget's
     estimators: tuple[str, ...] = ("halves", "ml")
     episodes: str = ""            # directory with d_<D>um2_per_s/ bag folders; "" = write them
     params_file: str = ""         # results.json or a JSON {estimator: {D: Theta}}: no tuning
@@ -134,6 +135,10 @@ class EvaluateOptions:
         if self.budget not in BUDGETS:
             raise OptionError(f"budget = {self.budget!r} is invalid; expected one of "
                               f"{sorted(BUDGETS)}")
+        if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) \
+                or self.max_iter < 0:
+            raise OptionError(f"max_iter = {self.max_iter!r} is invalid; expected an integer "
+                              ">= 1, or 0 for the budget's")
         if not self.estimators or any(e not in ESTIMATORS for e in self.estimators):
             raise OptionError(f"estimators = {list(self.estimators)} is invalid; expected a "
                               f"non-empty list of {ESTIMATORS}")
@@ -152,6 +157,11 @@ class EvaluateOptions:
         if self.params_file and not Path(self.params_file).is_file():
             raise OptionError(f"params_file = {self.params_file!r} does not exist; expected a "
                               "results.json or a JSON {estimator: {D: Theta}}")
+
+    def tuning_budget(self) -> Budget:
+        """The budget, with ``max_iter`` in place of its iteration cap when given."""
+        b = BUDGETS[self.budget]
+        return dataclasses.replace(b, max_iter=self.max_iter) if self.max_iter else b
 
     def key(self) -> str:
         """Hash of everything a finished (estimator, D) result depends on."""
@@ -172,7 +182,7 @@ def _base(d: float, options: EvaluateOptions, estimator: str, duration_s: float
 
 
 def _tune_config(options: EvaluateOptions, estimator: str) -> TuneConfig:
-    b = BUDGETS[options.budget]
+    b = options.tuning_budget()
     bounds = list(PAPER_BOUNDS)
     if estimator == "ml":
         bounds[4] = _ML_K3_BOUNDS
@@ -195,7 +205,7 @@ def training_episodes(options: EvaluateOptions, d: float, out: Path):
     ``episodes`` folder was given)."""
     from ..episode_bags import load_episodes, write_library
 
-    b = BUDGETS[options.budget]
+    b = options.tuning_budget()
     steps = int(round(b.train_duration_s * 2000.0))
     if options.episodes:
         folder = episode_dir(Path(options.episodes), d)
@@ -282,7 +292,7 @@ def evaluate_one(options: EvaluateOptions, estimator: str, d: float, out: Path,
                  progress: Callable[[str, int, int], None] | None = None) -> dict[str, Any]:
     """Tune (or read) Theta, match the budget, evaluate N trajectories: one result row."""
     started = time.monotonic()
-    b = BUDGETS[options.budget]
+    b = options.tuning_budget()
     theta = _given_theta(options, estimator, d)
     tuning: dict[str, Any] = {"source": "params_file" if theta is not None else "tune",
                               "budget": options.budget}
@@ -398,7 +408,7 @@ def write_results(out: Path, options: EvaluateOptions, rows: Sequence[dict[str, 
                   ) -> tuple[Path, Path]:
     """results.json (everything, per-run T included) and results.csv (one row per pair)."""
     data = {"format": RESULTS_FORMAT, "version": 1, "budget": dataclasses.asdict(
-        BUDGETS[options.budget]), "options": dataclasses.asdict(options),
+        options.tuning_budget()), "options": dataclasses.asdict(options),
         "results": list(rows)}
     jpath, cpath = out / "results.json", out / "results.csv"
     _write_atomic(jpath, json.dumps(data, indent=1, default=_finite))
