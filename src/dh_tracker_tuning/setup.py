@@ -28,6 +28,7 @@ setup(
             f"tune = {PACKAGE}.tune:main",
             f"tuner = {PACKAGE}.tuner_node:main",
             f"evaluate = {PACKAGE}.evaluation.cli:main",
+            f"evaluate_mismatch = {PACKAGE}.evaluation.mismatch:main",
         ],
     },
 )

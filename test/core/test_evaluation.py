@@ -209,3 +209,54 @@ def test_d_without_recorded_episodes_gives_one_line(tmp_path, capsys, tiny):
     assert code == 2
     assert "D = 2 um^2/s but the episodes in" in err[-1]
     assert "d_1um2_per_s" in err[-1] and "Traceback" not in err[-1]
+
+
+# --------------------------------------------------------------------------- model mismatch
+
+def _theta_file(tmp_path, d=5.0):
+    from dh_tracker_tuning.evaluation import figures
+    path = tmp_path / "theta.json"
+    path.write_text(json.dumps({"halves": {f"{d:g}": list(figures.PAPER_THETA)},
+                                "ml": {f"{d:g}": list(figures.PAPER_THETA)}}))
+    return path
+
+
+def test_mismatch_study_rows_files_and_shared_calibrated_point(tmp_path):
+    from dh_tracker_tuning.evaluation import mismatch
+    params = _theta_file(tmp_path)
+    rows = mismatch.run_mismatch(str(params), (5.0,), ("lobe_radius", "diffusion"),
+                                 n_trajectories=4, t_max_s=0.5)
+    factors = [(r["quantity"], r["factor"]) for r in rows]
+    assert factors == [("lobe_radius", f) for f in mismatch.QUANTITIES["lobe_radius"][2]] + \
+        [("diffusion", f) for f in mismatch.QUANTITIES["diffusion"][2]]
+    one = [r for r in rows if r["factor"] == 1.0]
+    assert one[0]["tracking_time_s"] == one[1]["tracking_time_s"]      # evaluated once
+    # the factor reaches the filter: a 20 % wrong lobe distance changes the runs
+    by_f = {r["factor"]: r for r in rows if r["quantity"] == "lobe_radius"}
+    assert by_f[1.2]["tracking_time_s"] != by_f[1.0]["tracking_time_s"] or \
+        by_f[1.2]["E_xyz_nm"] != by_f[1.0]["E_xyz_nm"]
+    paths = mismatch.write_tables(tmp_path / "out", rows, str(params))
+    fig = mismatch.mismatch_figure(rows, {}, tmp_path / "out" / "mismatch.png")
+    for p in [*paths, fig]:
+        assert p.stat().st_size > 0
+    assert len((tmp_path / "out" / "mismatch.csv").read_text().splitlines()) == len(rows) + 1
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--quantities", "gain"], "quantities = ['gain'] is invalid"),
+    (["--diffusions", "3"], "has no Theta for estimator 'ml' at D = 3"),
+])
+def test_mismatch_bad_options_give_one_line(tmp_path, capsys, argv, message):
+    from dh_tracker_tuning.evaluation import mismatch
+    code = mismatch.main(["--params-file", str(_theta_file(tmp_path)), "--diffusions", "5",
+                          "--out", str(tmp_path / "o"), *argv])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and message in err[0]
+
+
+def test_evaluate_ml_model_scale_option_is_checked(tmp_path, capsys):
+    assert cli.main(["--out", str(tmp_path), "--no-progress", "--ml-model-scale", "1,1"]) == 2
+    assert "ml_model_scale = [1.0, 1.0] is invalid; expected 6 factors" in capsys.readouterr().err
+    assert cli.main(["--out", str(tmp_path), "--no-progress",
+                     "--ml-model-scale", "1,1,0,1,1,1"]) == 2
+    assert "ml_model_scale.sigma = 0.0 is out of range" in capsys.readouterr().err

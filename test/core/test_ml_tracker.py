@@ -18,6 +18,7 @@ from dh_tracker_control.core.ml_tracker import (
 from dh_tracker_control.core.tracker import ControllerConfig
 from dh_tracker_sim.core import MotionConfig
 from dh_tracker_tuning.core import EpisodeConfig, run_episodes
+from dh_tracker_tuning.core.episode import MlModelScale
 from dh_tracker_tuning.core.evaluator import config_to_theta, evaluate_batch
 
 N = 15
@@ -134,3 +135,39 @@ def test_single_scan_ml_equals_the_batch_filter(compiled):
         cmd_1, _ = one.command_nm(centre.tolist(), counts.tolist(), ANG.tolist(), 1200.0)
         np.testing.assert_allclose(cmd_1, cmd_b, rtol=0, atol=1e-9)
         centre = cmd_b
+
+
+MISMATCH = MlModelScale(peak=0.7, lobe_radius=1.1, sigma=1.2, rotation=0.9, diffusion=2.0,
+                        background=1.5)
+
+
+def test_model_mismatch_is_the_same_in_the_fused_kernel_and_the_reference():
+    base = dataclasses.replace(_ml(EpisodeConfig(duration_s=0.5, motion=MotionConfig(5.0))),
+                               ml_model_scale=MISMATCH)
+    theta = config_to_theta(base)
+    seeds = np.arange(6)
+    fused = evaluate_batch(theta, base, seeds, backend="fused", threads=1).metrics
+    ref = run_episodes(base, seeds).metrics
+    np.testing.assert_array_equal(fused.tracked_scans, ref.tracked_scans)
+    np.testing.assert_allclose(fused.error_xyz_nm, ref.error_xyz_nm, rtol=1e-9)
+    calibrated = evaluate_batch(theta, _ml(EpisodeConfig(duration_s=0.5,
+                                                         motion=MotionConfig(5.0))),
+                                seeds, backend="fused", threads=1).metrics
+    assert not np.allclose(calibrated.error_xyz_nm, fused.error_xyz_nm)
+
+
+def test_a_grossly_wrong_model_loses_the_particle_sooner():
+    """Lobe distance and width off by 1.6x and rotation by 0.5x: the likelihood's peak is
+    elsewhere; fixed seeds, 20 episodes of 2 s at D = 5."""
+    base = _ml(EpisodeConfig(duration_s=2.0, motion=MotionConfig(5.0)))
+    wrong = dataclasses.replace(base, ml_model_scale=MlModelScale(lobe_radius=1.6, sigma=1.6,
+                                                                  rotation=0.5))
+    seeds = np.arange(20)
+    good = evaluate_batch(config_to_theta(base), base, seeds, threads=1).metrics
+    bad = evaluate_batch(config_to_theta(base), wrong, seeds, threads=1).metrics
+    assert bad.tracking_time_s.mean() < 0.5 * good.tracking_time_s.mean()
+
+
+def test_bad_model_scale_is_refused_with_its_name():
+    with pytest.raises(ConfigError, match=r"ml_model_scale.sigma = 0.0 is out of range"):
+        MlModelScale(sigma=0.0)

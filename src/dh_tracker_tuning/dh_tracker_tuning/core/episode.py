@@ -33,7 +33,40 @@ from dh_tracker_sim.core.instrument import measure_scan
 from dh_tracker_sim.core.metrics import EpisodeMetrics, MetricsAccumulator
 from dh_tracker_sim.core.physics import brownian_trajectory_nm, scan_angles_rad, stage_step_nm
 
-__all__ = ["EpisodeBatch", "EpisodeConfig", "EpisodeTrace", "n_scans", "run_episodes"]
+__all__ = ["EpisodeBatch", "EpisodeConfig", "EpisodeTrace", "MlModelScale", "n_scans",
+           "run_episodes"]
+
+
+@dataclass(frozen=True)
+class MlModelScale:
+    """Calibration errors of the ML filter's model: each factor multiplies the instrument's
+    true value to give the value the filter assumes (1 = calibrated exactly).
+
+    Attributes:
+        peak: G, the peak counts of a lobe.
+        lobe_radius: the lobe distance from the PSF centre.
+        sigma: sigma_DH, the lobe width.
+        rotation: k_theta, the lobe rotation per nm of z.
+        diffusion: D of the motion model (the prior's growth 2DT per scan).
+        background: N_B, background counts per scan point.
+    """
+
+    peak: float = 1.0
+    lobe_radius: float = 1.0
+    sigma: float = 1.0
+    rotation: float = 1.0
+    diffusion: float = 1.0
+    background: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("peak", "lobe_radius", "sigma", "rotation", "diffusion", "background"):
+            check_range(f"ml_model_scale.{name}", getattr(self, name), 0.0, 100.0,
+                        low_open=True)
+
+    def as_tuple(self) -> tuple[float, ...]:
+        """(peak, lobe_radius, sigma, rotation, diffusion, background)."""
+        return (self.peak, self.lobe_radius, self.sigma, self.rotation, self.diffusion,
+                self.background)
 
 
 @dataclass(frozen=True)
@@ -43,6 +76,8 @@ class EpisodeConfig:
     Attributes:
         gamma_nm: loss threshold on |x_s - x_p|, nm.
         duration_s: episode length, s.
+        ml_model_scale: the ML filter's model errors (estimator ``ml`` only); default: the
+            filter is calibrated to the simulated instrument exactly.
     """
 
     psf: PsfConfig = field(default_factory=PsfConfig)
@@ -52,6 +87,7 @@ class EpisodeConfig:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     gamma_nm: float = 500.0
     duration_s: float = 30.0
+    ml_model_scale: MlModelScale = field(default_factory=MlModelScale)
 
     def __post_init__(self) -> None:
         check_range("gamma_nm", self.gamma_nm, 0.0, 1e6, low_open=True)
@@ -105,11 +141,13 @@ def episode_trajectories_nm(config: EpisodeConfig, seeds: NDArray[np.uint64],
 
 def ml_for_episode(config: EpisodeConfig, batch: int) -> MlTracker:
     """The ML filter of an episode: its model calibrated to the episode's PSF (G, R, sigma,
-    k_theta, N_B) and its motion model to the episode's D and scan period."""
-    psf, ctrl = config.psf, config.controller
-    model = PsfModel(max(psf.peak_counts, 1e-9), psf.lobe_radius_nm, psf.lobe_sigma_nm,
-                     psf.rotation_rad_per_nm, max(psf.background_counts, 1e-9))
-    settings = MlSettings(config.motion.diffusion_um2_per_s, config.scan.period_s,
+    k_theta, N_B) and its motion model to the episode's D and scan period, each times its
+    ``ml_model_scale`` factor."""
+    psf, ctrl, e = config.psf, config.controller, config.ml_model_scale
+    model = PsfModel(max(psf.peak_counts, 1e-9) * e.peak, psf.lobe_radius_nm * e.lobe_radius,
+                     psf.lobe_sigma_nm * e.sigma, psf.rotation_rad_per_nm * e.rotation,
+                     max(psf.background_counts, 1e-9) * e.background)
+    settings = MlSettings(config.motion.diffusion_um2_per_s * e.diffusion, config.scan.period_s,
                           ctrl.ml_iterations, ctrl.ml_max_step_nm, ctrl.ml_initial_sigma_nm,
                           ctrl.ml_velocity_gain)
     return MlTracker(batch, model, settings)

@@ -660,9 +660,12 @@ def _ml_params(base: EpisodeConfig) -> NDArray[np.float64] | None:
     ctrl = base.controller
     if ctrl.estimator != "ml":
         return None
-    q = 2.0 * base.motion.diffusion_um2_per_s * 1e6 * base.scan.period_s
+    e = base.ml_model_scale
+    q = 2.0 * base.motion.diffusion_um2_per_s * e.diffusion * 1e6 * base.scan.period_s
+    # The model's factors on G, lobe distance, 1 / (2 sigma^2), k_theta, N_B.
     return np.array([ctrl.ml_iterations, ctrl.ml_max_step_nm, ctrl.ml_initial_sigma_nm**2, q,
-                     ctrl.ml_velocity_gain], dtype=float)
+                     ctrl.ml_velocity_gain, e.peak, e.lobe_radius, 1.0 / e.sigma**2,
+                     e.rotation, e.background], dtype=float)
 
 
 def _evaluate_rows_reference(theta: Array, configs: list[EpisodeConfig], seeds,

@@ -233,12 +233,18 @@ def _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, si
                 min_scans, tracked_out, alive_out, sums_out, scans_out, rate, counts, ml_par,
                 qx, qy):
     """:func:`_run_row` with the ML estimator-controller (core.ml_tracker) in place of the
-    half sums and eq. (8); the photon and stage arithmetic is the same."""
+    half sums and eq. (8); the photon and stage arithmetic is the same. The filter's model
+    is the instrument's times the factors ``ml_par[5:10]`` (1 when calibrated)."""
     e = row_episode[b]
     n = n_row[b]
     g_peak = peak[b]
     radius = lobe[b]
     neg_rot = -rotation
+    m_peak = g_peak * ml_par[5]
+    m_radius = radius * ml_par[6]
+    m_inv_two_var = inv_two_var * ml_par[7]
+    m_neg_rot = neg_rot * ml_par[8]
+    m_background = background * ml_par[9]
     seed_prefix = _mix(_mix(np.uint64(seeds[e])) ^ _PHOTONS)
     # The stage starts at the origin as particle[:, 0] * 0.0 (keeping the zero's sign).
     sx = particle[e, 0, 0] * 0.0
@@ -298,9 +304,9 @@ def _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, si
         dy_ = mu[1]
         dz_ = mu[2]
         for _it in range(iterations):
-            tt = neg_rot * dz_
-            ux = radius * np.cos(tt)
-            uy = radius * np.sin(tt)
+            tt = m_neg_rot * dz_
+            ux = m_radius * np.cos(tt)
+            uy = m_radius * np.sin(tt)
             s0 = 0.0
             s1 = 0.0
             s2 = 0.0
@@ -310,18 +316,18 @@ def _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, si
             a11 = 0.0
             a12 = 0.0
             a22 = 0.0
-            gi = g_peak * inv_two_var * 2.0
+            gi = m_peak * m_inv_two_var * 2.0
             for i in range(n):
                 ax_ = qx[i] - dx_ - ux
                 ay_ = qy[i] - dy_ - uy
                 bx_ = qx[i] - dx_ + ux
                 by_ = qy[i] - dy_ + uy
-                ea = np.exp(-(ax_ * ax_ + ay_ * ay_) * inv_two_var)
-                eb = np.exp(-(bx_ * bx_ + by_ * by_) * inv_two_var)
-                lam_i = g_peak * (ea + eb) + background
+                ea = np.exp(-(ax_ * ax_ + ay_ * ay_) * m_inv_two_var)
+                eb = np.exp(-(bx_ * bx_ + by_ * by_) * m_inv_two_var)
+                lam_i = m_peak * (ea + eb) + m_background
                 g0 = gi * (ea * ax_ + eb * bx_)
                 g1 = gi * (ea * ay_ + eb * by_)
-                g2 = neg_rot * gi * (ea * (-ax_ * uy + ay_ * ux) - eb * (-bx_ * uy + by_ * ux))
+                g2 = m_neg_rot * gi * (ea * (-ax_ * uy + ay_ * ux) - eb * (-bx_ * uy + by_ * ux))
                 w = np.float64(counts[i]) / lam_i - 1.0
                 s0 += w * g0
                 s1 += w * g1

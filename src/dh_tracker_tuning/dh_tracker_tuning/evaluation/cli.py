@@ -63,6 +63,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="do not rescale the ml estimator's G to the paper estimator's C-bar")
     p.add_argument("--ml-velocity-gain", type=float, default=d.ml_velocity_gain,
                    help="drift integral gain of the ml estimator")
+    p.add_argument("--ml-model-scale", default=",".join(f"{x:g}" for x in d.ml_model_scale),
+                   help="the ML filter's model errors: factors on G, lobe distance, sigma, "
+                        "k_theta, D, N_B (1 = calibrated; a model-mismatch study)")
     p.add_argument("--alpha", type=float, default=d.alpha, help="J weight of C-bar, s/count")
     p.add_argument("--lambda-std", type=float, default=d.lambda_std, help="J weight of Std(T)")
     p.add_argument("--eval-seed-start", type=int, default=d.eval_seed_start,
@@ -155,7 +158,9 @@ def main(argv: list[str] | None = None) -> int:
             trap_radius_nm=args.trap_radius_nm, match_budget=not args.no_match_budget,
             alpha=args.alpha, lambda_std=args.lambda_std,
             eval_seed_start=args.eval_seed_start, pso_seed=args.pso_seed,
-            ml_velocity_gain=args.ml_velocity_gain, executor=args.executor,
+            ml_velocity_gain=args.ml_velocity_gain,
+            ml_model_scale=_floats(args.ml_model_scale, "ml_model_scale"),
+            executor=args.executor,
             workers=args.workers, dask_scheduler_address=args.dask_scheduler_address,
             fig4_d=args.fig4_d)
         if len(options.drift_nm_per_s) != 3:

@@ -42,7 +42,7 @@ from dh_tracker_sim.core.config import MotionConfig
 from dh_tracker_sim.core.metrics import first_passage_time_s
 
 from ..core.algorithm1 import PAPER_BOUNDS, TuneConfig, tune
-from ..core.episode import EpisodeConfig, n_scans
+from ..core.episode import EpisodeConfig, MlModelScale, n_scans
 from ..core.evaluator import THETA_NAMES, evaluate_batch, theta_to_config
 from . import crb as _crb
 from .stats import summarize_times
@@ -109,6 +109,8 @@ class EvaluateOptions:
     eval_seed_start: int = 2_000_000
     pso_seed: int = 0
     ml_velocity_gain: float = 0.0
+    #: the ML filter's model errors: factors on (G, lobe distance, sigma, k_theta, D, N_B)
+    ml_model_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
     executor: str = "serial"
     workers: int = 1
     dask_scheduler_address: str = ""
@@ -149,6 +151,13 @@ class EvaluateOptions:
         if self.executor not in ("serial", "process", "dask"):
             raise OptionError(f"executor = {self.executor!r} is invalid; expected serial, "
                               "process or dask")
+        if len(self.ml_model_scale) != 6:
+            raise OptionError(f"ml_model_scale = {list(self.ml_model_scale)} is invalid; "
+                              "expected 6 factors (G, lobe distance, sigma, k_theta, D, N_B)")
+        try:
+            MlModelScale(*self.ml_model_scale)
+        except ValueError as exc:
+            raise OptionError(str(exc)) from None
         if not isinstance(self.workers, int) or self.workers < 1:
             raise OptionError(f"workers = {self.workers!r} is invalid; expected an integer >= 1")
         if self.episodes and not Path(self.episodes).is_dir():
@@ -178,7 +187,8 @@ def _base(d: float, options: EvaluateOptions, estimator: str, duration_s: float
         motion=MotionConfig(diffusion_um2_per_s=float(d)),
         controller=ControllerConfig(estimator=estimator,
                                     ml_velocity_gain=options.ml_velocity_gain),
-        gamma_nm=options.gamma_nm, duration_s=float(duration_s))
+        gamma_nm=options.gamma_nm, duration_s=float(duration_s),
+        ml_model_scale=MlModelScale(*options.ml_model_scale))
 
 
 def _tune_config(options: EvaluateOptions, estimator: str) -> TuneConfig:
@@ -231,7 +241,7 @@ def training_episodes(options: EvaluateOptions, d: float, out: Path):
     return train
 
 
-def _given_theta(options: EvaluateOptions, estimator: str, d: float) -> np.ndarray | None:
+def theta_from_params_file(options: EvaluateOptions, estimator: str, d: float) -> np.ndarray | None:
     if not options.params_file:
         return None
     data = json.loads(Path(options.params_file).read_text())
@@ -293,7 +303,7 @@ def evaluate_one(options: EvaluateOptions, estimator: str, d: float, out: Path,
     """Tune (or read) Theta, match the budget, evaluate N trajectories: one result row."""
     started = time.monotonic()
     b = options.tuning_budget()
-    theta = _given_theta(options, estimator, d)
+    theta = theta_from_params_file(options, estimator, d)
     tuning: dict[str, Any] = {"source": "params_file" if theta is not None else "tune",
                               "budget": options.budget}
     tune_time = 0.0
