@@ -77,16 +77,22 @@ def _ml(base: EpisodeConfig, **kw) -> EpisodeConfig:
         base.controller, estimator="ml", **kw))
 
 
-@pytest.mark.parametrize("d", [1.0, 10.0])
-def test_fused_kernel_equals_numpy_reference(d):
-    base = _ml(EpisodeConfig(duration_s=0.5, motion=MotionConfig(d)), ml_velocity_gain=0.01)
-    theta = config_to_theta(base)
+def _assert_fused_equals_reference(base):
+    """The fused kernel's ML rows give the numpy reference runner's episodes (6 seeds)."""
     seeds = np.arange(6)
-    fused = evaluate_batch(theta, base, seeds, backend="fused", threads=1).metrics
+    fused = evaluate_batch(config_to_theta(base), base, seeds, backend="fused",
+                           threads=1).metrics
     ref = run_episodes(base, seeds).metrics
     np.testing.assert_array_equal(fused.tracked_scans, ref.tracked_scans)
     np.testing.assert_allclose(fused.error_xyz_nm, ref.error_xyz_nm, rtol=1e-9)
     np.testing.assert_allclose(fused.mean_counts_per_scan, ref.mean_counts_per_scan, rtol=1e-12)
+    return fused
+
+
+@pytest.mark.parametrize("d", [1.0, 10.0])
+def test_fused_kernel_equals_numpy_reference(d):
+    base = _ml(EpisodeConfig(duration_s=0.5, motion=MotionConfig(d)), ml_velocity_gain=0.01)
+    _assert_fused_equals_reference(base)
 
 
 def test_ml_tracks_better_than_halves_at_default_theta():
@@ -144,15 +150,10 @@ MISMATCH = MlModelScale(peak=0.7, lobe_radius=1.1, sigma=1.2, rotation=0.9, diff
 def test_model_mismatch_is_the_same_in_the_fused_kernel_and_the_reference():
     base = dataclasses.replace(_ml(EpisodeConfig(duration_s=0.5, motion=MotionConfig(5.0))),
                                ml_model_scale=MISMATCH)
-    theta = config_to_theta(base)
-    seeds = np.arange(6)
-    fused = evaluate_batch(theta, base, seeds, backend="fused", threads=1).metrics
-    ref = run_episodes(base, seeds).metrics
-    np.testing.assert_array_equal(fused.tracked_scans, ref.tracked_scans)
-    np.testing.assert_allclose(fused.error_xyz_nm, ref.error_xyz_nm, rtol=1e-9)
-    calibrated = evaluate_batch(theta, _ml(EpisodeConfig(duration_s=0.5,
-                                                         motion=MotionConfig(5.0))),
-                                seeds, backend="fused", threads=1).metrics
+    fused = _assert_fused_equals_reference(base)
+    calibrated = evaluate_batch(config_to_theta(base),
+                                dataclasses.replace(base, ml_model_scale=MlModelScale()),
+                                np.arange(6), backend="fused", threads=1).metrics
     assert not np.allclose(calibrated.error_xyz_nm, fused.error_xyz_nm)
 
 
