@@ -211,6 +211,50 @@ def test_d_without_recorded_episodes_gives_one_line(tmp_path, capsys, tiny):
     assert "d_1um2_per_s" in err[-1] and "Traceback" not in err[-1]
 
 
+
+@pytest.mark.parametrize("content, message", [
+    ("{not json", "is not valid JSON"),
+    ("[1, 2]", "holds a JSON list; expected an object"),
+    ('{"halves": {"1": [22.5, 1200]}}', "is malformed (ValueError: Theta at D = 1 has shape (2,)"),
+    ('{"halves": {"one": [1, 2, 3, 4, 5]}}', "is malformed (ValueError"),
+    ('{"format": "dh_tracker.evaluation", "results": [{"D": 1}]}', "is malformed (KeyError"),
+])
+def test_malformed_params_file_gives_one_line(tmp_path, capsys, content, message):
+    params = tmp_path / "theta.json"
+    params.write_text(content)
+    code = cli.main(["--out", str(tmp_path / "o"), "--no-progress", "--estimators", "halves",
+                     "--diffusions", "1", "--params-file", str(params)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert f"params_file = {str(params)!r}" in err[0] and message in err[0]
+
+
+def test_report_prints_the_tables_and_refuses_bad_files(tmp_path, capsys):
+    from dh_tracker_tuning.evaluation import report
+    row = {"estimator": "halves", "D": 9.0, "theta": [96.51, 1200, 16, 994.5, 220], "n": 2,
+           "mean_T_s": 0.216, "mean_T_low_s": 0.197, "mean_T_high_s": 0.234,
+           "median_T_s": 0.146, "std_T_s": 0.21, "full_fraction": 0.0,
+           "hist_counts": [1, 1, 0, 0, 0, 0, 0], "tau_s": 0.0183,
+           "mean_counts_per_scan": 149.2, "signal_kcps_per_lobe": 133.2, "E_xy_nm": 128.1,
+           "E_xyz_nm": 193.7, "mae_x_nm": 79.8, "mae_y_nm": 83.3, "mae_z_nm": 124.6,
+           "crb_nm": [17.9, 19.4, 19.5], "crb_loop_mean_T_s": 24.65,
+           "brownian_floor_mean_T_s": 26.64,
+           "seconds": {"tune": 267.2, "match": 0.0, "evaluate": 11.0}}
+    good = tmp_path / "results.json"
+    good.write_text(json.dumps({"format": pl.RESULTS_FORMAT, "results": [row]}))
+    assert report.main([str(good)]) == 0
+    out = capsys.readouterr().out
+    assert "| 9 | 0.216 [0.197, 0.234] | – |" in out                  # comparison, no ml row
+    assert "| halves | 9 | 267.2 | 0.0 | 11.0 |" in out
+    assert report.main([str(tmp_path / "missing.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "missing.json" in err[0] and "cannot be read" in err[0]
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"results": [{"D": 1}]}')
+    assert report.main([str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is not an evaluate results.json" in err[0]
+
 # --------------------------------------------------------------------------- model mismatch
 
 def _theta_file(tmp_path, d=5.0):

@@ -26,7 +26,13 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from .pipeline import EvaluateOptions, OptionError, evaluate_one, theta_from_params_file
+from .pipeline import (
+    EvaluateOptions,
+    OptionError,
+    evaluate_one,
+    read_params_file,
+    theta_from_params_file,
+)
 
 __all__ = ["QUANTITIES", "main", "mismatch_figure", "run_mismatch", "write_tables"]
 
@@ -89,7 +95,7 @@ def run_mismatch(params_file: str, diffusions: Sequence[float], quantities: Sequ
 
 
 def _paper_rows(params_file: str) -> dict[float, dict[str, Any]]:
-    data = json.loads(Path(params_file).read_text())
+    data = read_params_file(params_file)
     return {float(r["D"]): r for r in data.get("results", []) if r["estimator"] == "halves"}
 
 

@@ -166,6 +166,9 @@ class EvaluateOptions:
         if self.params_file and not Path(self.params_file).is_file():
             raise OptionError(f"params_file = {self.params_file!r} does not exist; expected a "
                               "results.json or a JSON {estimator: {D: Theta}}")
+        for estimator in self.estimators if self.params_file else ():
+            for d in self.diffusions:       # every Theta there and well formed, before any work
+                theta_from_params_file(self, estimator, d)
 
     def tuning_budget(self) -> Budget:
         """The budget, with ``max_iter`` in place of its iteration cap when given."""
@@ -241,19 +244,46 @@ def training_episodes(options: EvaluateOptions, d: float, out: Path):
     return train
 
 
+def read_params_file(path: str | Path) -> dict[str, Any]:
+    """The JSON object of a params file (a results.json, or {estimator: {D: Theta}}).
+
+    Raises OptionError naming the file when it cannot be read or is not a JSON object.
+    """
+    try:
+        data = json.loads(Path(path).read_text())
+    except OSError as exc:
+        raise OptionError(f"params_file = {str(path)!r} cannot be read ({exc.strerror}); "
+                          "expected a results.json or a JSON {estimator: {D: Theta}}") from None
+    except ValueError as exc:
+        raise OptionError(f"params_file = {str(path)!r} is not valid JSON ({exc}); expected a "
+                          "results.json or a JSON {estimator: {D: Theta}}") from None
+    if not isinstance(data, dict):
+        raise OptionError(f"params_file = {str(path)!r} holds a JSON {type(data).__name__}; "
+                          "expected an object: a results.json or {estimator: {D: Theta}}")
+    return data
+
+
 def theta_from_params_file(options: EvaluateOptions, estimator: str, d: float) -> np.ndarray | None:
+    """Theta for (estimator, D) from ``options.params_file``; None without a params file."""
     if not options.params_file:
         return None
-    data = json.loads(Path(options.params_file).read_text())
-    if data.get("format") == RESULTS_FORMAT:
-        for row in data["results"]:
-            if row["estimator"] == estimator and math.isclose(row["D"], d):
-                return np.array(row["theta"], dtype=float)
-    else:
-        table = data.get(estimator, {})
-        for key, theta in table.items():
+    data = read_params_file(options.params_file)
+    try:
+        if data.get("format") == RESULTS_FORMAT:
+            pairs = [(row["D"], row["theta"]) for row in data["results"]
+                     if row["estimator"] == estimator]
+        else:
+            pairs = list(data.get(estimator, {}).items())
+        for key, theta in pairs:
             if math.isclose(float(key), d):
-                return np.array(theta, dtype=float)
+                theta = np.array(theta, dtype=float)
+                if theta.shape != (5,):
+                    raise ValueError(f"Theta at D = {d:g} has shape {theta.shape}, not (5,)")
+                return theta
+    except (KeyError, TypeError, AttributeError, ValueError) as exc:
+        raise OptionError(f"params_file = {options.params_file!r} is malformed "
+                          f"({type(exc).__name__}: {exc}); expected a results.json or a JSON "
+                          "{estimator: {D: [G, R, n, r_scan, k3]}}") from None
     raise OptionError(f"params_file = {options.params_file!r} has no Theta for estimator "
                       f"{estimator!r} at D = {d:g}; expected one per (estimator, D)")
 

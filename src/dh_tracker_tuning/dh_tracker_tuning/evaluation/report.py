@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
@@ -72,12 +73,23 @@ def timing_table(data: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = sys.argv[1:] if argv is None else argv
-    data = json.loads(Path(args[0]).read_text())
-    print("## Comparison\n\n" + comparison_table(data) + "\n")
-    for est in ("halves", "ml"):
-        print(f"## {est}\n\n" + per_d_table(data, est) + "\n")
-    print("## Wall time per (estimator, D)\n\n" + timing_table(data))
+    p = argparse.ArgumentParser(prog="report", description=__doc__.split("\n\n")[0])
+    p.add_argument("results", help="results.json written by evaluate")
+    args = p.parse_args(argv)
+    try:
+        data = json.loads(Path(args.results).read_text())
+        tables = ["## Comparison\n\n" + comparison_table(data) + "\n"]
+        tables += [f"## {est}\n\n" + per_d_table(data, est) + "\n" for est in ("halves", "ml")]
+        tables.append("## Wall time per (estimator, D)\n\n" + timing_table(data))
+    except OSError as exc:
+        print(f"report: results = {args.results!r} cannot be read ({exc.strerror}); expected "
+              "the results.json an evaluate run wrote", file=sys.stderr)
+        return 2
+    except (ValueError, KeyError, TypeError) as exc:
+        print(f"report: results = {args.results!r} is not an evaluate results.json "
+              f"({type(exc).__name__}: {exc})", file=sys.stderr)
+        return 2
+    print("\n".join(tables))
     return 0
 
 
