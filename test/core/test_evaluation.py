@@ -175,6 +175,23 @@ def test_params_file_skips_tuning(tmp_path, tiny):
     assert rows[0]["theta"] == [22.565, 1200, 15, 971.9, 62.19]
 
 
+def test_resume_notices_a_params_file_edited_in_place(tmp_path, tiny):
+    params = tmp_path / "theta.json"
+    first = [22.565, 1200, 15, 971.9, 62.19]
+    params.write_text(json.dumps({"halves": {"1": first}, "ml": {"1": first}}))
+    opts = _options(tmp_path / "o", diffusions=(1.0,), params_file=str(params))
+    rows = pl.run_evaluation(opts)
+    again = pl.run_evaluation(opts)                              # unchanged: from checkpoints
+    assert [r["seconds"] for r in again] == [r["seconds"] for r in rows]
+    second = [60.0, 1000, 16, 800.0, 150.0]
+    params.write_text(json.dumps({"halves": {"1": second}, "ml": {"1": first}}))
+    edited = pl.run_evaluation(opts)
+    assert edited[0]["theta"] == second and edited[0]["seconds"] != rows[0]["seconds"]
+    # the ML row is matched to the paper estimator's new C-bar, so it is redone too
+    assert edited[1]["budget_match"]["target_counts"] == edited[0]["mean_counts_per_scan"]
+    assert edited[1]["budget_match"]["target_counts"] != rows[1]["budget_match"]["target_counts"]
+
+
 def test_max_iter_caps_the_budgets_pso_and_is_recorded(tmp_path, tiny):
     opts = _options(tmp_path / "o", diffusions=(1.0,), estimators=("halves",), max_iter=1)
     rows = pl.run_evaluation(opts)

@@ -466,6 +466,16 @@ def write_results(out: Path, options: EvaluateOptions, rows: Sequence[dict[str, 
     return jpath, cpath
 
 
+def _pair_inputs(options: EvaluateOptions, estimator: str, d: float,
+                 reference: dict[str, Any] | None) -> dict[str, Any]:
+    """What one (estimator, D) row depends on beyond ``options.key()``: the params file's
+    Theta (the file may be edited in place) and the C-bar the ML filter is matched to."""
+    theta = theta_from_params_file(options, estimator, d)
+    matched = estimator == "ml" and options.match_budget and reference is not None
+    return {"params_theta": None if theta is None else theta.tolist(),
+            "reference_counts": reference["mean_counts_per_scan"] if matched else None}
+
+
 def run_evaluation(options: EvaluateOptions, *, progress: Any = None,
                    on_row: Callable[[dict[str, Any]], Any] | None = None
                    ) -> list[dict[str, Any]]:
@@ -491,17 +501,18 @@ def run_evaluation(options: EvaluateOptions, *, progress: Any = None,
             reference = None
             for est in options.estimators:
                 path = _checkpoint_path(out, est, d)
+                inputs = _pair_inputs(options, est, d, reference)
                 row = None
                 if path.exists():
                     saved = json.loads(path.read_text())
-                    if saved.get("key") == key:
+                    if saved.get("key") == key and saved.get("inputs") == inputs:
                         row = saved["row"]
                 if progress is not None:
                     progress.start(f"{est} D={d:g}", 1)
                 if row is None:
                     row = evaluate_one(options, est, d, out, reference, executor,
                                        None if progress is None else progress.update)
-                    _write_atomic(path, json.dumps({"key": key, "row": row},
+                    _write_atomic(path, json.dumps({"key": key, "inputs": inputs, "row": row},
                                                    default=_finite))
                 if progress is not None:
                     progress.done()
