@@ -40,6 +40,28 @@ def test_library_bags_load_as_the_seeds_own_episodes(tmp_path):
         assert [m.data for m in a.messages()] == [m.data for m in b.messages()]
 
 
+def test_resume_finishes_an_interrupted_library(tmp_path):
+    write_library(tmp_path / "full", [0, 1, 2], [1.0], DURATION_S, reference_run=False)
+    part = tmp_path / "part"
+    write_library(part, [0, 1], [1.0], DURATION_S, reference_run=False)
+    # seed 1 was being written when the run stopped: no metadata.yaml, a cut MCAP file
+    bag1 = part / "d_1um2_per_s" / "seed_000001"
+    (bag1 / "metadata.yaml").unlink()
+    mcap = next(bag1.glob("*.mcap"))
+    mcap.write_bytes(mcap.read_bytes()[:1000])
+    with pytest.raises(BagError, match="exists already"):          # plain writing refuses
+        write_library(part, [0, 1, 2], [1.0], DURATION_S, reference_run=False)
+    kept = (part / "d_1um2_per_s" / "seed_000000" / "metadata.yaml").stat().st_mtime_ns
+    written = write_library(part, [0, 1, 2], [1.0], DURATION_S, reference_run=False,
+                            resume=True)
+    assert [w.seed for w in written] == [1, 2]                     # the complete bag is kept
+    assert (part / "d_1um2_per_s" / "seed_000000" / "metadata.yaml").stat().st_mtime_ns == kept
+    for seed in (0, 1, 2):
+        name = f"d_1um2_per_s/seed_{seed:06d}"
+        with BagReader(part / name) as a, BagReader(tmp_path / "full" / name) as b:
+            assert [m.data for m in a.messages()] == [m.data for m in b.messages()]
+
+
 def test_reference_run_in_the_bag_is_the_core_runner(tmp_path):
     config = library_config(1.0, DURATION_S)
     write_episode_bag(tmp_path / "bag", seed=7, config=config)

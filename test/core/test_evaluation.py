@@ -321,3 +321,11 @@ def test_evaluate_ml_model_scale_option_is_checked(tmp_path, capsys):
     assert cli.main(["--out", str(tmp_path), "--no-progress",
                      "--ml-model-scale", "1,1,0,1,1,1"]) == 2
     assert "ml_model_scale.sigma = 0.0 is out of range" in capsys.readouterr().err
+
+
+def test_figure_titles_name_where_theta_came_from():
+    assert cli._theta_source(pl.EvaluateOptions(params_file="runs/combined.json")) == \
+        "Θ from combined.json"
+    assert cli._theta_source(pl.EvaluateOptions(budget="paper", max_iter=30)) == \
+        "budget 'paper', ≤ 30 PSO iterations"
+    assert cli._theta_source(pl.EvaluateOptions(budget="medium")) == "budget 'medium'"

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import glob
 import math
+import shutil
 import warnings
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
@@ -461,25 +462,44 @@ def library_config(diffusion_um2_per_s: float, duration_s: float,
                    duration_s=float(duration_s))
 
 
+def _bag_path(out: Path, d: float, seed: int) -> Path:
+    return out / f"d_{d:g}um2_per_s" / f"seed_{seed:06d}"
+
+
+def _complete_bag(path: Path) -> bool:
+    """A bag BagWriter closed: it writes metadata.yaml last."""
+    return (path / "metadata.yaml").is_file()
+
+
 def write_library(out: str | Path, seeds: Sequence[int], diffusion_um2_per_s: Sequence[float],
                   duration_s: float, *, base: EpisodeConfig | None = None,
                   reference_run: bool = True, batch_size: int = 32,
-                  progress: Any = None) -> list[EpisodeBagSummary]:
+                  progress: Any = None, resume: bool = False) -> list[EpisodeBagSummary]:
     """One bag per (D, seed): ``out/d_<D>um2_per_s/seed_<seed>``; ``load_episodes`` on a
     ``d_*`` directory gives that D's set. The reference runs of ``batch_size`` seeds are
-    simulated together (batch-first core), then written one bag each."""
+    simulated together (batch-first core), then written one bag each.
+
+    ``resume``: finish a library whose writing was interrupted: a complete bag (one with its
+    ``metadata.yaml``) is kept and not written again, an unfinished one (no metadata.yaml:
+    the bag being written when it stopped) is removed and written anew; the same seed gives
+    the same bag. Returns the bags written by this call.
+    """
     out = Path(out)
     written = []
-    seeds = [int(x) for x in seeds]
     total = len(seeds) * len(diffusion_um2_per_s)
     for d in diffusion_um2_per_s:
         config = library_config(d, duration_s, base)
-        for start in range(0, len(seeds), batch_size):
-            chunk = seeds[start:start + batch_size]
+        todo = [int(x) for x in seeds]
+        if resume:
+            todo = [x for x in todo if not _complete_bag(_bag_path(out, d, x))]
+        for start in range(0, len(todo), batch_size):
+            chunk = todo[start:start + batch_size]
             run = run_episodes(config, np.array(chunk, dtype=np.uint64), record=True,
                                stop_on_loss=False) if reference_run else None
             for row, seed in enumerate(chunk):
-                path = out / f"d_{d:g}um2_per_s" / f"seed_{seed:06d}"
+                path = _bag_path(out, d, seed)
+                if resume and path.exists():
+                    shutil.rmtree(path)                 # unfinished: interrupted mid-write
                 written.append(write_episode_bag(path, seed=seed, config=config,
                                                  reference_run=reference_run, reference=run,
                                                  reference_index=row))

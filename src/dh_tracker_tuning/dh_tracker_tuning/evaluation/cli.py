@@ -117,6 +117,14 @@ class _Bars:
             self.overall.close()
 
 
+def _theta_source(options: EvaluateOptions) -> str:
+    """Where the figures' Theta came from, for their titles."""
+    if options.params_file:
+        return f"Θ from {Path(options.params_file).name}"
+    cap = f", ≤ {options.max_iter} PSO iterations" if options.max_iter else ""
+    return f"budget '{options.budget}'{cap}"
+
+
 def make_figures(out: str | Path, rows: list[dict[str, Any]], options: EvaluateOptions
                  ) -> list[Path]:
     """fig5_<estimator>.png, fig5_compare.png and fig4.png from the rows."""
@@ -124,14 +132,14 @@ def make_figures(out: str | Path, rows: list[dict[str, Any]], options: EvaluateO
 
     out = Path(out)
     made = []
-    budget = options.budget
+    source = _theta_source(options)
     for est in options.estimators:
         if any(r["estimator"] == est for r in rows):
             made.append(figures.fig5(rows, est, out / f"fig5_{est}.png",
-                                     title=f"Fig. 5, {figures._LABEL[est]}: budget "
-                                           f"'{budget}', N = {options.n_trajectories}"))
+                                     title=f"Fig. 5, {figures._LABEL[est]}: {source}, "
+                                           f"N = {options.n_trajectories}"))
     made.append(figures.fig_compare(rows, out / "fig5_compare.png",
-                                    title=f"paper estimator vs ML filter (budget '{budget}', "
+                                    title=f"paper estimator vs ML filter ({source}, "
                                           f"N = {options.n_trajectories})"))
     if any(abs(r["D"] - options.fig4_d) < 1e-9 for r in rows):
         # Fig. 4 is the paper's printed Theta (Sec. IV), with the paper's estimator.

@@ -230,9 +230,9 @@ def training_episodes(options: EvaluateOptions, d: float, out: Path):
     else:
         folder = episode_dir(out / "episodes", d)
         seeds = options.train_seed_start + np.arange(b.n_train_episodes)
-        if not folder.is_dir() or len(list(folder.iterdir())) < b.n_train_episodes:
-            write_library(out / "episodes", seeds.tolist(), [d], b.train_duration_s,
-                          reference_run=False)
+        # resume: bags an interrupted run finished are kept, an unfinished one is rewritten
+        write_library(out / "episodes", seeds.tolist(), [d], b.train_duration_s,
+                      reference_run=False, resume=True)
     train = load_episodes(folder, n_scans=steps)
     if not math.isclose(train.diffusion_um2_per_s, d, rel_tol=1e-9):
         raise OptionError(f"diffusions contains D = {d:g} um^2/s but the bags in {folder} "
