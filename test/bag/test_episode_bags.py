@@ -52,9 +52,11 @@ def test_resume_finishes_an_interrupted_library(tmp_path):
     with pytest.raises(BagError, match="exists already"):          # plain writing refuses
         write_library(part, [0, 1, 2], [1.0], DURATION_S, reference_run=False)
     kept = (part / "d_1um2_per_s" / "seed_000000" / "metadata.yaml").stat().st_mtime_ns
+    calls = []
     written = write_library(part, [0, 1, 2], [1.0], DURATION_S, reference_run=False,
-                            resume=True)
+                            resume=True, progress=lambda i, n, _: calls.append((i, n)))
     assert [w.seed for w in written] == [1, 2]                     # the complete bag is kept
+    assert calls == [(1, 2), (2, 2)]                               # progress counts the rest
     assert (part / "d_1um2_per_s" / "seed_000000" / "metadata.yaml").stat().st_mtime_ns == kept
     for seed in (0, 1, 2):
         name = f"d_1um2_per_s/seed_{seed:06d}"

@@ -228,7 +228,6 @@ def test_d_without_recorded_episodes_gives_one_line(tmp_path, capsys, tiny):
     assert "d_1um2_per_s" in err[-1] and "Traceback" not in err[-1]
 
 
-
 @pytest.mark.parametrize("content, message", [
     ("{not json", "is not valid JSON"),
     ("[1, 2]", "holds a JSON list; expected an object"),
@@ -271,6 +270,7 @@ def test_report_prints_the_tables_and_refuses_bad_files(tmp_path, capsys):
     assert report.main([str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "is not an evaluate results.json" in err[0]
+
 
 # --------------------------------------------------------------------------- model mismatch
 

@@ -46,7 +46,7 @@ from .core.episode import EpisodeBatch, EpisodeConfig, n_scans, run_episodes
 from .core.recorded import RecordedEpisodes
 
 __all__ = ["TOPICS", "EpisodeBagSummary", "RecordedEpisodeWarning", "episode_bag_paths",
-           "library_config", "load_episodes", "write_episode_bag", "write_library"]
+           "library_config", "library_dir", "load_episodes", "write_episode_bag", "write_library"]
 
 #: the graph's topic names (dh_tracker_common.topics, which imports rclpy), absolute
 TOPICS = {
@@ -462,8 +462,13 @@ def library_config(diffusion_um2_per_s: float, duration_s: float,
                    duration_s=float(duration_s))
 
 
+def library_dir(out: str | Path, diffusion_um2_per_s: float) -> Path:
+    """The folder of one D's bags in a library written by :func:`write_library`."""
+    return Path(out) / f"d_{diffusion_um2_per_s:g}um2_per_s"
+
+
 def _bag_path(out: Path, d: float, seed: int) -> Path:
-    return out / f"d_{d:g}um2_per_s" / f"seed_{seed:06d}"
+    return library_dir(out, d) / f"seed_{seed:06d}"
 
 
 def _complete_bag(path: Path) -> bool:
@@ -486,12 +491,13 @@ def write_library(out: str | Path, seeds: Sequence[int], diffusion_um2_per_s: Se
     """
     out = Path(out)
     written = []
-    total = len(seeds) * len(diffusion_um2_per_s)
-    for d in diffusion_um2_per_s:
+    todo_by_d = {d: [int(x) for x in seeds] for d in diffusion_um2_per_s}
+    if resume:
+        todo_by_d = {d: [x for x in todo if not _complete_bag(_bag_path(out, d, x))]
+                     for d, todo in todo_by_d.items()}
+    total = sum(len(todo) for todo in todo_by_d.values())
+    for d, todo in todo_by_d.items():
         config = library_config(d, duration_s, base)
-        todo = [int(x) for x in seeds]
-        if resume:
-            todo = [x for x in todo if not _complete_bag(_bag_path(out, d, x))]
         for start in range(0, len(todo), batch_size):
             chunk = todo[start:start + batch_size]
             run = run_episodes(config, np.array(chunk, dtype=np.uint64), record=True,

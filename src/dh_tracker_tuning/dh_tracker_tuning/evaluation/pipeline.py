@@ -208,27 +208,22 @@ def _tune_config(options: EvaluateOptions, estimator: str) -> TuneConfig:
                       pso_seed=options.pso_seed)
 
 
-def episode_dir(root: Path, d: float) -> Path:
-    """Where the library writes D's bags (episode_bags.write_library's naming)."""
-    return root / f"d_{d:g}um2_per_s"
-
-
 def training_episodes(options: EvaluateOptions, d: float, out: Path):
     """Training episodes of D from bags (writing them first under out/episodes if no
     ``episodes`` folder was given)."""
-    from ..episode_bags import load_episodes, write_library
+    from ..episode_bags import library_dir, load_episodes, write_library
 
     b = options.tuning_budget()
     steps = int(round(b.train_duration_s * 2000.0))
     if options.episodes:
-        folder = episode_dir(Path(options.episodes), d)
+        folder = library_dir(options.episodes, d)
         if not folder.is_dir():
             have = sorted(p.name for p in Path(options.episodes).glob("d_*um2_per_s"))
             raise OptionError(f"diffusions contains D = {d:g} um^2/s but the episodes in "
                               f"{options.episodes!r} were recorded at {have}; expected a "
                               f"folder {folder.name}")
     else:
-        folder = episode_dir(out / "episodes", d)
+        folder = library_dir(out / "episodes", d)
         seeds = options.train_seed_start + np.arange(b.n_train_episodes)
         # resume: bags an interrupted run finished are kept, an unfinished one is rewritten
         write_library(out / "episodes", seeds.tolist(), [d], b.train_duration_s,
