@@ -13,6 +13,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/EpisodeResult.msg"
   "msg/EpisodeEvent.msg"
   "msg/TuningProgress.msg"
+  "msg/LoopTiming.msg"
   DEPENDENCIES builtin_interfaces std_msgs geometry_msgs
 )
 
