@@ -54,6 +54,7 @@ EPISODE_EVENT = "episode/event"
 EPISODE_RESULT = "episode/result"
 END_EPISODE_SERVICE = "instrument/end_episode"
 TUNER_PROGRESS = "tuner/progress"
+LOOP_TIMING = "loop/timing"           # LoopTiming batches (instrument, real time)
 
 LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE,
