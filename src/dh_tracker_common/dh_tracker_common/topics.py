@@ -36,6 +36,7 @@ __all__ = [
     "EVENTS_QOS",
     "GROUND_TRUTH",
     "LOOP_QOS",
+    "LOOP_TIMING",
     "PHOTON_SCAN",
     "STAGE_COMMAND",
     "STAGE_STATE",
