@@ -20,7 +20,7 @@ tracker:
     # (docs/performance.md): the delay-compensated command keeps the correction rate of
     # the undelayed loop (lockstep keeps eq. 8, the reference runner's law)
     delay_compensation: true
-    # gains for that delay (lockstep with inject_delay_scans: 1, 16 seeds x 60 s, D = 1:
+    # gains for that delay (lockstep with loop_delay_scans: 1, 16 seeds x 60 s, D = 1:
     # 3 of 16 lost with these, 7 of 16 with the paper's 2 / 2 / 62.19; 1 of 16 undelayed)
     k1_nm_per_count: 3.0
     k2_nm_per_count: 3.0

@@ -18,21 +18,34 @@ from geometry_msgs.msg import Point, PointStamped
 
 from dh_tracker_common import topics
 from dh_tracker_common.conversions import point_to_nm, stamp_to_ns
-from dh_tracker_msgs.msg import PhotonScan
+from dh_tracker_msgs.msg import LoopTiming, PhotonScan
 
-INSTRUMENTS = {"sim-lockstep": ("instrument", {"clock_mode": "lockstep", "min_scan_subscribers": 1,
-                                               "episode_duration_s": 0.2})}
+_SIM = {"min_scan_subscribers": 1, "episode_duration_s": 0.2}
+INSTRUMENTS = {
+    "sim-lockstep": ("instrument", {"clock_mode": "lockstep", **_SIM}),
+    "sim-lockstep-m2": ("instrument", {"clock_mode": "lockstep", "loop_delay_scans": 2, **_SIM}),
+    # (this test answers from a Python executor: a delay of 10 scans lets most answers come
+    # in time; the graph's own loop runs with 1)
+    "sim-realtime-m10": ("instrument", {"clock_mode": "realtime", "loop_delay_scans": 10,
+                                       "lock_on_scans": 5, **_SIM}),
+}
 STAGES = {"sim-lockstep": ("stage", {"clock_mode": "lockstep"}),
           "sim-realtime": ("stage", {"clock_mode": "realtime"})}
 
 
 @pytest.mark.parametrize("impl", sorted(INSTRUMENTS))
 def test_instrument_contract(graph, impl):
-    """Scans are well formed, numbered, time-ordered, and centred on the stage state."""
+    """Scans are well formed, numbered, time-ordered, and follow the timing model: scan j
+    is centred on the state answering scan max(0, j - 1 - m) when that came in time, else
+    (a deadline miss, real time only) on the previous scan's centre; loop/timing says
+    which, for every scan."""
     name, params = INSTRUMENTS[impl]
+    delay = params.get("loop_delay_scans", 0)
     graph.listen(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
+    graph.listen(LoopTiming, topics.LOOP_TIMING, topics.LOOP_QOS)
     graph.listen(PointStamped, topics.GROUND_TRUTH, topics.LOOP_QOS)   # sim-only topic
-    state_pub = graph.node.create_publisher(PointStamped, topics.STAGE_STATE, topics.STATE_QOS)
+    state_pub = graph.node.create_publisher(PointStamped, topics.STAGE_STATE,
+                                            topics.STATE_PUBLISHER_QOS)
     positions = {}
 
     def answer(scan: PhotonScan) -> None:
@@ -47,7 +60,11 @@ def test_instrument_contract(graph, impl):
     graph.node.create_subscription(PhotonScan, topics.PHOTON_SCAN, answer, topics.LOOP_QOS)
     graph.start(name, **params)
     graph.wait_for(lambda: len(graph.received(topics.PHOTON_SCAN)) >= 200, 30, "200 scans")
-    scans = sorted(graph.received(topics.PHOTON_SCAN), key=lambda m: m.scan_index)[:200]
+    graph.wait_for(lambda: sum(len(t.deadline_missed) for t in
+                               graph.received(topics.LOOP_TIMING)) >= 200, 30, "loop timing")
+    # (a real-time instrument repeats the lock-on scan 0, identical, until it is answered)
+    scans = list({m.scan_index: m for m in graph.received(topics.PHOTON_SCAN)}.values())
+    scans = sorted(scans, key=lambda m: m.scan_index)[:200]
     assert [m.scan_index for m in scans] == list(range(200))
     stamps = [stamp_to_ns(m.header.stamp) for m in scans]
     assert all(b > a for a, b in itertools.pairwise(stamps))
@@ -57,9 +74,32 @@ def test_instrument_contract(graph, impl):
         assert math.isfinite(m.radius) and m.radius > 0
         assert m.dwell_time > 0
         assert np.all(np.diff(np.asarray(m.angles)) > 0)
-    for m in scans[1:]:
-        np.testing.assert_allclose(point_to_nm(m.centre),
-                                   np.array(positions[m.scan_index - 1]) * 1e9, atol=1e-6)
+    timing = {}
+    for t in graph.received(topics.LOOP_TIMING):
+        assert t.loop_delay_scans == delay
+        for i, (command, missed, slack) in enumerate(zip(t.command_scan_index,
+                                                         t.deadline_missed, t.slack,
+                                                         strict=True)):
+            timing[t.first_scan_index + i] = (command, missed, slack)
+    assert timing[0][:2] == (-1, False)
+    np.testing.assert_allclose(point_to_nm(scans[0].centre), 0.0, atol=1e-6)
+    misses = 0
+    for prev, scan in itertools.pairwise(scans):
+        j = scan.scan_index
+        command, missed, slack = timing[j]
+        if missed:
+            misses += 1
+            np.testing.assert_allclose(point_to_nm(scan.centre), point_to_nm(prev.centre),
+                                       atol=1e-6)
+            assert not slack >= 0.0           # NaN (not come yet) or negative: late
+        else:
+            assert command == max(0, j - 1 - delay)
+            np.testing.assert_allclose(point_to_nm(scan.centre),
+                                       np.array(positions[command]) * 1e9, atol=1e-6)
+            assert params["clock_mode"] == "lockstep" or slack >= 0.0
+    if params["clock_mode"] == "lockstep":
+        assert misses == 0
+    print(f"{impl}: {misses} deadline misses in {len(scans) - 1} scans")
 
 
 @pytest.mark.parametrize("impl", sorted(STAGES))

@@ -23,6 +23,8 @@ import pytest
 from dh_tracker_bringup import graph
 from dh_tracker_bringup.graph_description import (
     LAYOUTS,
+    loop_delay_file,
+    loop_delay_scans,
     params_files,
     process_env,
     processes,
@@ -128,7 +130,7 @@ def _as_command(node: _Recorded) -> list[str]:
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 def test_launch_file_starts_what_the_graph_command_starts(launch_stubs, layout, mode):
     nodes = _launch({"layout": layout, "clock_mode": mode})
-    files = params_files(mode)
+    files = params_files(mode) + [loop_delay_file(loop_delay_scans(mode, layout))]
     priority = realtime_priority(mode)
     expected = [graph.process_command(p, files, nice=priority == 0) for p in processes(layout)]
     assert [_as_command(n) for n in nodes] == expected
@@ -153,7 +155,24 @@ def test_launch_file_without_sim_hardware_and_with_a_params_file(launch_stubs, t
     started = {n.kwargs["executable"] for n in nodes}
     assert started == {"tracker", "supervisor"}
     for n in nodes:
-        assert n.kwargs["parameters"] == params_files("lockstep") + [extra]
+        assert n.kwargs["parameters"] == params_files("lockstep") + [loop_delay_file(0), extra]
+
+
+def test_launch_argument_sets_the_loop_delay(launch_stubs):
+    """auto: the layout's real-time delay in real time, 0 in lockstep; a number overrides."""
+    import yaml
+
+    def delay(nodes):
+        files = {f for n in nodes for f in n.kwargs["parameters"] if "loop_delay" in f}
+        assert len(files) == 1
+        return yaml.safe_load(open(files.pop()))["instrument"]["ros__parameters"][
+            "loop_delay_scans"]
+
+    assert delay(_launch({"clock_mode": "lockstep"})) == 0
+    assert delay(_launch({"clock_mode": "realtime"})) == loop_delay_scans("realtime")
+    assert delay(_launch({"clock_mode": "lockstep", "loop_delay_scans": "3"})) == 3
+    with pytest.raises(ValueError, match="loop_delay_scans = -1"):
+        _launch({"loop_delay_scans": "-1"})
 
 
 def test_launch_file_rejects_an_unknown_layout(launch_stubs):

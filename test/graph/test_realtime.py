@@ -76,7 +76,7 @@ def test_realtime_episode_waits_for_a_closed_loop(graph):
 
 
 def test_lockstep_delay_injection_through_the_nodes_equals_the_reference_runner(graph):
-    """inject_delay_scans = 2 in the instrument and delay_compensation in the tracker give
+    """loop_delay_scans = 2 in the lockstep instrument and delay_compensation in the tracker give
     the reference runner's episode with delay_scans = 2 and the same law, count for count."""
     graph.listen(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
     graph.listen(EpisodeResult, topics.EPISODE_RESULT, topics.EVENTS_QOS)
@@ -84,7 +84,7 @@ def test_lockstep_delay_injection_through_the_nodes_equals_the_reference_runner(
     graph.start("tracker", delay_compensation=True)
     graph.start("supervisor")
     graph.start("instrument", seed=5, episode_duration_s=0.5, min_scan_subscribers=3,
-                inject_delay_scans=2)
+                loop_delay_scans=2)
     graph.wait_for(lambda: graph.received(topics.EPISODE_RESULT), 60, "the episode result")
     graph.wait_for(lambda: len({m.scan_index for m in graph.received(topics.PHOTON_SCAN)})
                    >= 900, 20, "the photon scans")

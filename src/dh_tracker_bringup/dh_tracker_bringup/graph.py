@@ -34,6 +34,8 @@ from .graph_description import (
     NodeSpec,
     ProcessSpec,
     check_graph_params,
+    loop_delay_file,
+    loop_delay_scans,
     params_files,
     process_env,
     processes,
@@ -143,6 +145,12 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
                              "stage, tracker), 0: normal scheduling; default auto: "
                              "80 in real time, 0 in lockstep. Falls back to normal "
                              "scheduling with one warning where not permitted")
+    parser.add_argument("--loop-delay-scans", default="auto", metavar="M",
+                        help="the loop's declared delay m: the command answering scan k acts "
+                             "on scan k + 1 + m (in real time a later command is a deadline "
+                             "miss and the stage holds); default auto: the layout's measured "
+                             "delay in real time (1), 0 in lockstep. Lockstep with the real-time "
+                             "m is the real-time episode's twin")
     parser.add_argument("--timeout-s", type=float, default=0.0,
                         help="stop the graph after this wall time (0: no limit)")
     return parser.parse_args(argv)
@@ -166,7 +174,12 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as error:
         print(f"graph: --realtime-priority: {error}", file=sys.stderr)
         return 2
-    files = params_files(args.clock_mode) + args.params_file
+    try:
+        delay = loop_delay_scans(args.clock_mode, args.layout, args.loop_delay_scans)
+    except ValueError as error:
+        print(f"graph: --loop-delay-scans: {error}", file=sys.stderr)
+        return 2
+    files = params_files(args.clock_mode) + [loop_delay_file(delay)] + args.params_file
     for f in files:
         if not os.path.isfile(f):
             print(f"graph: params file {f} does not exist", file=sys.stderr)
@@ -284,6 +297,9 @@ def _summary(r: object) -> dict[str, float]:
         "mae_x_nm": mae[0], "mae_y_nm": mae[1], "mae_z_nm": mae[2],
         "mean_counts_per_scan": r.mean_counts_per_scan,  # type: ignore[attr-defined]
         "count_rate_kcps": r.count_rate * 1e-3,  # type: ignore[attr-defined]
+        "loop_delay_scans": r.loop_delay_scans,  # type: ignore[attr-defined]
+        "deadline_misses": r.deadline_misses,  # type: ignore[attr-defined]
+        "max_lateness_us": r.max_lateness * 1e6,  # type: ignore[attr-defined]
     }
 
 

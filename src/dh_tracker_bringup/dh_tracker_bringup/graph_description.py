@@ -22,8 +22,8 @@ from dataclasses import dataclass
 
 __all__ = ["CLOCK_MODES", "DEFAULT_LAYOUT", "DEFAULT_REALTIME_PRIORITY", "GRAPH", "LAYOUTS",
            "RECORDER", "NodeSpec", "ProcessSpec", "check_graph_params", "config_dir",
-           "declared_parameters", "params_files", "process_env", "processes",
-           "realtime_priority"]
+           "declared_parameters", "loop_delay_file", "loop_delay_scans", "params_files",
+           "process_env", "processes", "realtime_priority"]
 
 CLOCK_MODES = ("lockstep", "realtime")
 
@@ -143,6 +143,51 @@ LAYOUTS: dict[str, tuple[tuple[str, ...], ...]] = {
     "single": (("instrument", "stage", "tracker", "supervisor"),),
 }
 DEFAULT_LAYOUT = "separate"
+
+#: the loop's declared delay m in real time, per layout (the command answering scan k acts
+#: on scan k + 1 + m): the round trip scan -> command -> state, measured on the 2-core
+#: machine (docs/performance.md), takes longer than one period in every layout for a part
+#: of the scans (p50 ~570 us in ``separate``, ~410 us in ``sim_hardware``, p99 ~560 us in
+#: ``single``), so m = 1: the state must arrive within two periods of its scan's due time
+RT_LOOP_DELAY_SCANS = {"separate": 1, "sim_hardware": 1, "tracker_apart": 1, "single": 1}
+
+
+def loop_delay_scans(clock_mode: str, layout: str = DEFAULT_LAYOUT,
+                     requested: str | int | None = None) -> int:
+    """The loop's declared delay m: ``requested`` (an int, or ``auto`` / None / '' for the
+    default: the layout's measured real-time delay in real time, 0 in lockstep: the paper's
+    undelayed loop; lockstep with the real-time m is the real-time episode's twin).
+
+    Raises:
+        ValueError: for a delay below 0 or text that is not a number.
+    """
+    if requested is None or str(requested).strip() in ("", "auto"):
+        return RT_LOOP_DELAY_SCANS.get(layout, 1) if clock_mode == "realtime" else 0
+    value = int(requested)
+    if not 0 <= value <= 10_000:
+        raise ValueError(f"loop_delay_scans = {value}; expected 0 to 10000 scans")
+    return value
+
+
+def loop_delay_file(m: int, directory: str | None = None) -> str:
+    """A params file setting the instrument's ``loop_delay_scans`` to m (written once, in
+    the temporary folder unless ``directory``; the same path for the same m)."""
+    import tempfile
+
+    directory = directory or tempfile.gettempdir()
+    path = os.path.join(directory, f"dh_tracker_loop_delay_{int(m)}.yaml")
+    text = f"instrument:\n  ros__parameters:\n    loop_delay_scans: {int(m)}\n"
+    try:
+        with open(path) as f:
+            if f.read() == text:
+                return path
+    except OSError:
+        pass
+    tmp = f"{path}.{os.getpid()}"
+    with open(tmp, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+    return path
 
 
 def processes(layout: str = DEFAULT_LAYOUT, sim_hardware: bool = True) -> list[ProcessSpec]:

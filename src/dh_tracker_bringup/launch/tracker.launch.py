@@ -1,6 +1,7 @@
 """ros2 launch dh_tracker_bringup tracker.launch.py [clock_mode:=realtime] [use_sim_hardware:=false]
                                                     [layout:=sim_hardware] [params_file:=FILE]
                                                     [realtime_priority:=80]
+                                                    [loop_delay_scans:=1]
 
 Starts the nodes of dh_tracker_bringup.graph_description.GRAPH with the installed params
 files, one process per node or grouped in containers as the layout says
@@ -15,7 +16,9 @@ launch with one line naming the file, line and the closest declared name.
 
 realtime_priority is the SCHED_FIFO priority of the loop's processes (auto: 80 in real
 time, 0 in lockstep; 0: normal scheduling; one warning and normal scheduling where the
-system does not permit it).
+system does not permit it). loop_delay_scans is the loop's declared delay m (the command
+answering scan k acts on scan k + 1 + m; auto: the layout's measured delay in real time,
+0 in lockstep), as ``graph --loop-delay-scans``.
 """
 
 from launch import LaunchDescription
@@ -29,6 +32,8 @@ from dh_tracker_bringup.graph_description import (
     DEFAULT_LAYOUT,
     LAYOUTS,
     check_graph_params,
+    loop_delay_file,
+    loop_delay_scans,
     params_files,
     process_env,
     processes,
@@ -48,7 +53,8 @@ def _nodes(context):
     sim = LaunchConfiguration("use_sim_hardware").perform(context).lower() in ("true", "1")
     extra = LaunchConfiguration("params_file").perform(context)
     layout = LaunchConfiguration("layout").perform(context)
-    files = params_files(mode) + ([extra] if extra else [])
+    delay = loop_delay_scans(mode, layout, LaunchConfiguration("loop_delay_scans").perform(context))
+    files = params_files(mode) + [loop_delay_file(delay)] + ([extra] if extra else [])
     procs = processes(layout, sim_hardware=sim)
     problem = check_graph_params(files, [n for p in procs for n in p.nodes])
     if problem:
@@ -81,6 +87,9 @@ def generate_launch_description():
         DeclareLaunchArgument("realtime_priority", default_value="auto",
                               description="SCHED_FIFO priority of the loop processes "
                                           "(auto: 80 in realtime, 0 in lockstep; 0: off)"),
+        DeclareLaunchArgument("loop_delay_scans", default_value="auto",
+                              description="the loop's declared delay m, scans (auto: the "
+                                          "layout's measured delay in realtime, 0 in lockstep)"),
         DeclareLaunchArgument("params_file", default_value="",
                               description="extra params file loaded after the defaults"),
         OpaqueFunction(function=_nodes),

@@ -193,7 +193,9 @@ class Tracker(Node):
         elif self._ml is not None:
             (x, y, z), _ = self._ml.command_nm(centre, msg.counts, msg.angles, msg.radius * 1e9)
         elif self._compensate:
-            if self._last_command is None or msg.episode_index != self._last_episode:
+            if self._last_command is None or msg.episode_index != self._last_episode \
+                    or msg.scan_index == 0:
+                # a new episode (or the repeated lock-on scan 0 of a real-time one)
                 self._last_command, self._last_episode = centre, msg.episode_index
             x, y, z = self._last_command = self._estimator.compensated_command_nm(
                 centre, self._last_command, est, self._gains, self._loop_gains)

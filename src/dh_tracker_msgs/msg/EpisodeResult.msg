@@ -13,3 +13,6 @@ float64 error_xyz               # E_xyz: mean 3D distance stage-particle over th
 float64[3] mae                  # mean absolute error per axis x, y, z over the tracked part, m
 float64 mean_counts_per_scan    # C-bar: mean total counts per scan, counts
 float64 count_rate              # mean detected count rate, counts/s
+uint32 loop_delay_scans         # m: the loop's declared delay, scans (the command answering scan k acts on scan k + 1 + m)
+uint64 deadline_misses          # scans of the tracked part whose command had missed its deadline (the stage held; real time)
+float64 max_lateness            # the latest of those commands' lateness, as far as it was known, s (0: none known)

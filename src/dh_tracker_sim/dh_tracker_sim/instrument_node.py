@@ -1,24 +1,33 @@
 """instrument: simulated particle + DH-PSF + photon counter, publishing one scan per period.
 
+The loop's timing model (both clock modes; docs/hardware_contract.md has the picture): the
+command answering scan k acts on scan k + 1 + m, for the declared pipeline delay
+m = ``loop_delay_scans``. Scan j is measured at the stage state answering scan
+max(0, j - 1 - m); scan 0 at the episode's start position.
+
 Clock modes (``clock_mode``):
 
 * ``lockstep``: the instrument is the clock master. It publishes /clock, the particle's
   ground truth and scan k, then waits for the stage state answering scan k (its stamp is
-  scan k's stamp) before it measures scan k+1. Deterministic at any machine speed.
-* ``realtime``: an episode starts by *locking on*: scan 0 (the particle at its start) is
-  published and measured again each time the stage state answering it comes back (re-sent
-  every ``lock_timeout_s`` while none comes), ``lock_on_scans`` times, so the loop
-  instrument -> tracker -> stage -> instrument is closed and warm before the particle
-  moves, as a real instrument locks on before it tracks. From then on scan k is
-  due at t_lock + (k - 1) T (T = 1 / rate_hz) and is stamped with that time, as a
-  hardware photon counter would produce it. Each scan is measured at the stage position
-  that was valid at its due time (the last stage state that had arrived by then: the
-  instrument keeps the recent states with their arrival times), never at a later one, so
-  a late timer tick (a busy machine) publishes the scans that are due late but does not
-  invent physics: the particle and the stage are where they were at each due time. A
-  backlog of more than ``max_catch_up_scans`` is dropped and counted (one warning per
-  episode). The fraction of scans built on the state answering the previous scan is
-  counted as "fresh". ``particle/ground_truth`` is built only while someone subscribes.
+  scan k's stamp) before it measures scan k+1 (at the state answering scan k - m).
+  Deterministic at any machine speed; no deadline is ever missed.
+* ``realtime``: an episode starts by *locking on*: scan 0 (the particle at its start, the
+  stage at the start position) is published again, identical, each time the stage state
+  answering it comes back (re-sent every ``lock_timeout_s`` while none comes),
+  ``lock_on_scans`` times, so the loop instrument -> tracker -> stage -> instrument is
+  closed and warm before the particle moves. From then on scan j is due at
+  t_lock + (j - 1) T (T = 1 / rate_hz), stamped with that time, as a hardware photon
+  counter would produce it, and measured at the stage state answering scan
+  max(0, j - 1 - m) if that state had arrived by scan j's due time (its *deadline*). If it
+  had not, the scan is a **deadline miss**: counted, the stage held at the previous
+  scan's position (as a scan-synchronous driver holds the galvo), and the state's
+  lateness recorded when it comes. Whenever no deadline is missed, the episode is the
+  lockstep episode with the same m, count for count. A backlog of more than
+  ``max_catch_up_scans`` is dropped and counted (one warning per episode).
+  ``particle/ground_truth`` is built only while someone subscribes.
+
+Every scan's timing (the scan whose command positioned the stage, deadline missed, slack)
+goes out on ``loop/timing`` (dh_tracker_msgs/LoopTiming) in batches of rate_hz / 100 scans.
 
 Per-scan work avoids numpy's per-call overhead (core.instrument.SingleScanMeasurer) and
 reuses its messages; DH_TRACKER_PROFILE=<folder> records per-callback timings
@@ -27,6 +36,8 @@ reuses its messages; DH_TRACKER_PROFILE=<folder> records per-callback timings
 
 from __future__ import annotations
 
+import copy
+import math
 import threading
 import time
 from array import array
@@ -52,7 +63,7 @@ from dh_tracker_common.params import (
     run_node,
     validate_changes,
 )
-from dh_tracker_msgs.msg import EpisodeEvent, PhotonScan
+from dh_tracker_msgs.msg import EpisodeEvent, LoopTiming, PhotonScan
 
 from .core.config import MotionConfig, PsfConfig, ScanConfig
 from .core.instrument import SingleScanMeasurer
@@ -99,11 +110,15 @@ INSTRUMENT_PARAMS = (
     Param("lock_on_scans", 50,
           "realtime: round trips of the lock-on scan before the episode's clock starts (the "
           "particle is held meanwhile; they warm up every process of the loop)", 1, 100_000),
-    Param("inject_delay_scans", 0,
-          "lockstep: measure scan k+1 at the stage position answering scan k - m (a loop "
-          "delay of m extra scans, for testing delay-tolerant control)", 0, 10_000),
+    Param("loop_delay_scans", 0,
+          "m: the command answering scan k acts on scan k + 1 + m (the loop's declared "
+          "pipeline delay; in real time a command later than that is a deadline miss and "
+          "the stage holds)", 0, 10_000, read_only=True),
 )
 
+
+#: stage/state samples the instrument's reader keeps until its executor takes them
+STATE_READER_DEPTH = 100
 
 #: after the last episode: wait at most this long for subscribers to acknowledge, s
 ACK_TIMEOUT_S = 5.0
@@ -145,28 +160,52 @@ class Instrument(Node):
         # writer had already overwritten (test_graph_record_keeps_every_message...).
         self._clock_pub = self.create_publisher(ClockMsg, "/clock", topics.LOOP_QOS) \
             if self._lockstep else None
+        self._loop_timing_pub = self.create_publisher(LoopTiming, topics.LOOP_TIMING,
+                                                      topics.LOOP_QOS)
         self._timing = timing = CallbackTiming.from_env(self.get_name())
         self._send_scan = timing.wrap("publish photon_scan", self._scan_pub.publish)
         self._send_truth = timing.wrap("publish ground_truth", self._truth_pub.publish)
         self._measure = timing.wrap("measure (core)", self._measurer.counts)
+        # Every state counts (each answers its own scan): a reader keeping only the last one
+        # lost the older of two states that came together.
+        state_qos = copy.copy(topics.STATE_QOS)
+        state_qos.depth = STATE_READER_DEPTH
         self.create_subscription(PointStamped, topics.STAGE_STATE,
-                                 timing.wrap("on_state", self._on_state), topics.STATE_QOS)
+                                 timing.wrap("on_state", self._on_state), state_qos)
         self.create_service(Trigger, topics.END_EPISODE_SERVICE, self._on_end_request)
 
         self._stage_nm = [0.0, 0.0, 0.0]
+        self._start_nm = [0.0, 0.0, 0.0]   # the stage position an episode started at
         self._state_stamp_ns = -1
-        # realtime: recent stage states (arrival steady ns, position nm, stamp ns), so each
-        # scan is measured at the position valid at its due time
-        self._states: deque[tuple[int, list[float], int]] = deque(maxlen=1024)
+        # the loop's declared delay m: the command answering scan k acts on scan k + 1 + m
+        self._delay = int(values["loop_delay_scans"])
+        # lockstep: positions answering the last m + 1 scans
+        self._delayed: deque[list[float]] = deque(maxlen=self._delay + 1)
+        # realtime: the states answering this episode's scans, by scan index: (first arrival
+        # steady ns, position nm); the position held on a deadline miss and the index of
+        # the scan whose command put the stage there
+        self._answers: dict[int, tuple[int, list[float]]] = {}
+        self._held: list[float] = self._start_nm
+        self._held_command = -1
+        # realtime: scans whose due state was late, by that state's scan index: (scan, its
+        # deadline steady ns), so the lateness is recorded when the state comes
+        self._late: dict[int, tuple[int, int]] = {}
+        self.deadline_misses = 0
+        self.late_states = 0
+        self.max_lateness_ns = 0
+        # loop/timing: the batch being filled (consecutive scans from _batch_first)
+        self._batch_size = max(1, int(math.ceil(values["rate_hz"] / 100.0)))
+        self._batch_first = -1
+        self._batch_command = array("q")
+        self._batch_missed: list[bool] = []
+        self._batch_slack = array("d")
+        self._batch_stamp_ns = 0
         self._locking = False          # realtime: waiting for the lock-on round trip
         self._scan0_stamp_ns = -1
         self._lock_answers = 0          # realtime: lock-on round trips so far
         # realtime: (episode, scan, stage position, counts) of the next scan, measured as
         # soon as the stage state it will be measured at arrived before its due time
         self._pre: tuple | None = None
-        # lockstep delay injection: positions answering the last m + 1 scans
-        self._delay = int(values["inject_delay_scans"])
-        self._delayed: deque[list[float]] = deque(maxlen=self._delay + 1)
         # profiling: the last real-time scans (index, lateness us, scans of delay, stage nm,
         # particle nm), for a replay of how an episode was lost
         self._trace: deque[tuple] | None = deque(maxlen=4000) if timing.enabled else None
@@ -182,6 +221,7 @@ class Instrument(Node):
         self._total_scans = 0          # scans over all episodes: the lockstep clock
         self._k = 0
         self._pending_ns = -1          # lockstep: stamp of the scan awaiting its stage state
+        self._timed_k = -1             # lockstep: the last scan added to loop/timing
         self._sent_at = self._steady.now()
         self._running = False
         self.scans_published = 0
@@ -204,7 +244,7 @@ class Instrument(Node):
         self.get_logger().info(
             f"instrument ready: {values['clock_mode']}, D={self._motion.diffusion_um2_per_s} "
             f"um^2/s, {self._scan.n_points} points at {self._scan.rate_hz:g} Hz, "
-            f"seed {values['seed']}")
+            f"loop delay {self._delay} scans, seed {values['seed']}")
 
     # -- parameters -------------------------------------------------------------------
     def _apply(self, config: object, values: dict[str, Any]) -> None:
@@ -229,9 +269,10 @@ class Instrument(Node):
         self._n_scans = max(1, int(round(self._values["episode_duration_s"] * self._scan.rate_hz)))
         # Each episode starts with the particle at the scan centre, wherever the stage is
         # (the origin for the first episode, as in the reference runner).
+        self._start_nm = list(self._stage_nm)
         self._trajectory = brownian_trajectory_nm(
             self._seed, self._n_scans, self._motion.diffusion_um2_per_s, self._scan.period_s,
-            start_nm=np.array(self._stage_nm)).tolist()
+            start_nm=np.array(self._start_nm)).tolist()
         self._k = 0
         msg, frame = self._scan_msg, str(self._values["frame_id"])
         msg.episode_index = self._episode
@@ -244,6 +285,12 @@ class Instrument(Node):
         self._t0_steady_ns = self._progress_ns = time.monotonic_ns()
         self._scan0_stamp_ns = self._t0_ns
         self._delayed.clear()
+        self._answers.clear()
+        self._late.clear()
+        self._timed_k = -1
+        self._held, self._held_command = self._start_nm, -1
+        self.deadline_misses = self.late_states = self.max_lateness_ns = 0
+        self._batch_first = -1
         self._pending_ns = -1
         self._lock_answers = 0
         self._running = True
@@ -254,6 +301,7 @@ class Instrument(Node):
 
     def _end_episode(self) -> None:
         self._running = False
+        self._flush_timing()
         if self._lockstep and self._pending_ns >= 0:
             # Ended early (supervisor's end_episode_on_loss): the stage's answer to the last
             # scan is still in flight, stamped with that scan's time. Skip that time so the
@@ -262,8 +310,10 @@ class Instrument(Node):
             self._total_scans += 1
             self._pending_ns = -1
         self._publish_event(EpisodeEvent.EVENT_END)
-        fresh = (f", {self.fresh_scans} of {max(self._k - 1, 0)} scans on the state answering "
-                 f"the previous scan, {self.scans_dropped} dropped" if not self._lockstep else "")
+        fresh = (f", {self.deadline_misses} deadline misses (loop delay {self._delay} scans; "
+                 f"{self.late_states} late states came, the latest "
+                 f"{self.max_lateness_ns / 1000:.0f} us late), {self.scans_dropped} dropped"
+                 if not self._lockstep else "")
         if self.scans_dropped:
             self.get_logger().warn(f"episode {self._episode}: {self.scans_dropped} scans were "
                                    "dropped (the instrument fell more than max_catch_up_scans "
@@ -305,16 +355,38 @@ class Instrument(Node):
             return self._scan0_stamp_ns                  # the lock-on scan
         return self._t0_ns + self._k * self._period_ns   # when scan k is due
 
-    def _stage_at(self, due_steady_ns: int) -> tuple[list[float], int]:
-        """realtime: the stage position (and its stamp) valid at a scan's due time: the
-        last state that had arrived by then (the latest one if none is that old)."""
-        states = self._states
-        if not states:
-            return self._stage_nm, self._state_stamp_ns
-        for arrived, position, stamp in reversed(states):
-            if arrived <= due_steady_ns:
-                return position, stamp
-        return states[0][1], states[0][2]
+    def _scan_of_state(self, stamp_ns: int) -> int:
+        """realtime: the index of this episode's scan a state's stamp answers (-1: none)."""
+        if stamp_ns == self._scan0_stamp_ns:
+            return 0
+        if self._locking:
+            return -1
+        steps, rest = divmod(stamp_ns - self._t0_ns, self._period_ns)
+        return steps if not rest and 1 <= steps < self._n_scans else -1
+
+    def _time_scan(self, k: int, command: int, missed: bool, slack_s: float) -> None:
+        """Add scan k's timing to the loop/timing batch (published every rate_hz / 100 scans)."""
+        if self._batch_first >= 0 and k != self._batch_first + len(self._batch_missed):
+            self._flush_timing()                  # not consecutive (dropped scans)
+        if self._batch_first < 0:
+            self._batch_first, self._batch_stamp_ns = k, self._scan_stamp_ns()
+        self._batch_command.append(command)
+        self._batch_missed.append(missed)
+        self._batch_slack.append(slack_s)
+        if len(self._batch_missed) >= self._batch_size:
+            self._flush_timing()
+
+    def _flush_timing(self) -> None:
+        if self._batch_first < 0:
+            return
+        msg = LoopTiming(episode_index=max(self._episode, 0), first_scan_index=self._batch_first,
+                         loop_delay_scans=self._delay, command_scan_index=self._batch_command,
+                         deadline_missed=self._batch_missed, slack=self._batch_slack)
+        msg.header.stamp = ns_to_stamp(self._batch_stamp_ns)
+        msg.header.frame_id = str(self._values["frame_id"])
+        self._loop_timing_pub.publish(msg)
+        self._batch_first = -1
+        self._batch_command, self._batch_missed, self._batch_slack = array("q"), [], array("d")
 
     def _publish_scan(self, stage: list[float] | None = None) -> None:
         """Measure and publish scan k at ``stage`` (default: the current stage position)."""
@@ -323,6 +395,8 @@ class Instrument(Node):
         particle = self._trajectory[self._k]
         if stage is None:
             stage = self._delayed[0] if self._delay and self._delayed else self._stage_nm
+            if self._k == 0:
+                stage = self._start_nm
         msg = self._scan_msg
         pre = self._pre
         if pre is not None and pre[0] == self._episode and pre[1] == self._k \
@@ -349,6 +423,10 @@ class Instrument(Node):
             clock.sec, clock.nanosec = sec, nanosec
             self._clock_pub.publish(self._clock_msg)
         self.scans_published += 1
+        if self._lockstep and self._k != self._timed_k:
+            self._timed_k = self._k                 # (not again for a re-sent scan)
+            self._time_scan(self._k, max(0, self._k - 1 - self._delay) if self._k else -1,
+                            False, math.nan)
         self._pending_ns = stamp_ns
         self._sent_at = self._steady.now()
 
@@ -382,27 +460,8 @@ class Instrument(Node):
         if not self._lockstep:
             now = time.monotonic_ns()
             with self._lock:
-                self._states.append((now, position, stamp_ns))
-                if self._locking and self._running and stamp_ns == self._scan0_stamp_ns:
-                    self._lock_answers += 1
-                    if self._lock_answers < int(self._values["lock_on_scans"]):
-                        self._publish_scan()    # lock on again, at the stage's new position
-                        return
-                    # The loop is closed: the episode's clock starts now (scan 1 is due now,
-                    # scan k one period after scan k - 1); the pacing thread takes over.
-                    self._locking = False
-                    self._t0_steady_ns = now - self._period_ns
-                    self._t0_ns = self.get_clock().now().nanoseconds - self._period_ns
-                    self._k = 1
-                    self._total_scans += 1
-                    self._go.set()
-                elif self._running and not self._locking and self._k < self._n_scans \
-                        and now < self._t0_steady_ns + self._k * self._period_ns:
-                    # This state is the position valid at the next scan's due time (unless
-                    # another arrives first): measure that scan now, off the critical path.
-                    k = self._k
-                    self._pre = (self._episode, k, position, array("I", self._measure(
-                        self._seed, k, position, self._trajectory[k])))
+                if self._running:
+                    self._on_realtime_state(now, position, stamp_ns)
             return
         if not self._running or stamp_ns != self._pending_ns:
             return
@@ -412,6 +471,53 @@ class Instrument(Node):
         self._advance()
         if self._running:
             self._publish_scan()
+
+    def _on_realtime_state(self, now: int, position: list[float], stamp_ns: int) -> None:
+        """realtime: keep the state answering scan i (its first arrival; its position until
+        its deadline, for a stage that reports its motion), lock on, record a late state's
+        lateness, and measure the next scan ahead of its due time when its state is here."""
+        i = self._scan_of_state(stamp_ns)
+        if i < 0:
+            return
+        period = self._period_ns
+        if self._locking:
+            self._lock_answers += 1
+            if self._lock_answers < int(self._values["lock_on_scans"]):
+                self._publish_scan()    # the lock-on scan again, identical
+                return
+            # The loop is closed: the episode's clock starts now (scan 1 is due now, scan k
+            # one period after scan k - 1); the pacing thread takes over.
+            self._answers[0] = (now, position)
+            self._locking = False
+            self._t0_steady_ns = now - period
+            self._t0_ns = self.get_clock().now().nanoseconds - period
+            self._time_scan(0, -1, False, math.nan)
+            self._k = 1
+            self._total_scans += 1
+            self._go.set()
+            return
+        deadline = self._t0_steady_ns + (i + 1 + self._delay) * period
+        first = self._answers.get(i)
+        if first is None:
+            self._answers[i] = (now, position)
+        elif now <= deadline:
+            self._answers[i] = (first[0], position)
+        late = self._late.pop(i, None)
+        if late is not None and first is None:
+            scan, scan_deadline = late
+            lateness = now - scan_deadline
+            self.late_states += 1
+            self.max_lateness_ns = max(self.max_lateness_ns, lateness)
+            j = scan - self._batch_first
+            if self._batch_first >= 0 and 0 <= j < len(self._batch_slack):
+                self._batch_slack[j] = -lateness * 1e-9
+        k = self._k
+        if k < self._n_scans and i == max(0, k - 1 - self._delay) \
+                and now < self._t0_steady_ns + k * period:
+            # This state positions the next scan: measure that scan now, off the critical
+            # path (published at its due time).
+            self._pre = (self._episode, k, self._answers[i][1], array("I", self._measure(
+                self._seed, k, self._answers[i][1], self._trajectory[k])))
 
     def _lockstep_watchdog(self) -> None:
         if self.done or not self._graph_ready():
@@ -449,8 +555,7 @@ class Instrument(Node):
         if self._locking:
             if self._k == 0 and self._pending_ns < 0:
                 self.fresh_scans = self.scans_dropped = 0
-                self._states.clear()
-                self._publish_scan()          # the lock-on scan, at the current position
+                self._publish_scan()          # the lock-on scan, at the start position
             elif (self._steady.now() - self._sent_at).nanoseconds * 1e-9 \
                     > self._values["lock_timeout_s"]:
                 self._publish_scan()          # its state did not come back: send it again
@@ -499,17 +604,38 @@ class Instrument(Node):
             self._total_scans += backlog
         episode = self._episode
         while self._running and self._episode == episode and self._k < due:
-            due_ns = self._t0_steady_ns + self._k * period
-            stage, stamp = self._stage_at(due_ns)
-            # _pending_ns still holds the stamp of the previous scan here.
-            if stamp == self._pending_ns:
+            k = self._k
+            deadline = self._t0_steady_ns + k * period
+            want = max(0, k - 1 - self._delay)
+            answer = self._answers.get(want)
+            if answer is not None and answer[0] <= deadline:
+                stage = self._held = answer[1]
+                self._held_command = want
+                missed, slack = False, (deadline - answer[0]) * 1e-9
+                self._answers.pop(want - 1, None)
+            else:
+                # Deadline miss: the stage holds the previous scan's position.
+                stage, missed, slack = self._held, True, math.nan
+                self.deadline_misses += 1
+                if answer is None:
+                    self._late[want] = (k, deadline)
+                else:                              # came after the deadline, before now
+                    slack = (deadline - answer[0]) * 1e-9
+                    self.late_states += 1
+                    self.max_lateness_ns = max(self.max_lateness_ns, answer[0] - deadline)
+            if self._held_command == k - 1:
                 self.fresh_scans += 1
             if self._trace is not None:
-                age = (self._scan_stamp_ns() - stamp) // period if stamp >= 0 else -1
-                self._trace.append((self._k, (time.monotonic_ns() - due_ns) // 1000,
-                                    int(age) - 1, *stage, *self._trajectory[self._k]))
+                self._trace.append((k, (time.monotonic_ns() - deadline) // 1000,
+                                    k - 1 - self._held_command, *stage,
+                                    *self._trajectory[k]))
             self._publish_scan(stage)
+            self._time_scan(k, self._held_command, missed, slack)
             self._advance()
+        if len(self._answers) > 4 * (self._delay + 2) or len(self._late) > 1000:
+            keep = self._k - 2 - self._delay
+            self._answers = {i: a for i, a in self._answers.items() if i >= keep}
+            self._late = {i: v for i, v in self._late.items() if i >= keep - 1000}
 
     def destroy_node(self) -> None:
         if not self._lockstep:

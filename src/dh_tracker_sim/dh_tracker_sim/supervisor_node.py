@@ -14,6 +14,10 @@ a 2 kHz publish and the supervisor a second wake-up per scan in real time. It th
 accounts the scans in batches, every 10 ms (MetricsAccumulator.add_scans: a loss is found
 at most 10 ms later), so the per-scan work is receiving the scan and keeping four numbers.
 
+The loop's timing (``loop/timing``, from the instrument) gives each episode's deadline
+misses: the result reports those among the tracked scans, the loop's declared delay and
+the largest lateness known when it is published.
+
 Scans that never arrive (dropped by a real-time instrument that fell behind) are skipped
 and reported in one warning per episode.
 """
@@ -38,7 +42,7 @@ from dh_tracker_common.params import (
     run_node,
     validate_changes,
 )
-from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult, PhotonScan
+from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult, LoopTiming, PhotonScan
 
 from .core.metrics import MetricsAccumulator
 from .core.physics import brownian_trajectory_nm
@@ -86,6 +90,11 @@ class _Episode:
     lost_at: int | None = None
     #: truth_from_seed: the centre of scan 0, where the particle starts
     first_centre: tuple[float, float, float] | None = None
+    #: loop/timing: the scans whose command missed its deadline, the declared delay, and
+    #: the largest lateness known, s
+    deadline_missed: list[int] = field(default_factory=list)
+    loop_delay_scans: int = 0
+    max_lateness_s: float = 0.0
 
 
 
@@ -113,6 +122,8 @@ class Supervisor(Node):
                                      timing.wrap("on_truth", self._on_truth), topics.LOOP_QOS)
         self.create_subscription(EpisodeEvent, topics.EPISODE_EVENT, self._on_event,
                                  topics.EVENTS_QOS)
+        self.create_subscription(LoopTiming, topics.LOOP_TIMING, self._on_timing,
+                                 topics.LOOP_QOS)
         self._end_client = self.create_client(Trigger, topics.END_EPISODE_SERVICE)
         if self._truth_from_seed:
             self.create_timer(0.01, self._account_batches)
@@ -141,6 +152,16 @@ class Supervisor(Node):
             # Scans still missing a second after the end never come: finish without them.
             timer = self.create_timer(1.0, lambda: self._finish(msg.episode_index, timer))
         self._advance(msg.episode_index)
+
+    def _on_timing(self, msg: LoopTiming) -> None:
+        episode = self._episode(msg.episode_index)
+        episode.loop_delay_scans = int(msg.loop_delay_scans)
+        first = int(msg.first_scan_index)
+        for i, (missed, slack) in enumerate(zip(msg.deadline_missed, msg.slack, strict=False)):
+            if missed:
+                episode.deadline_missed.append(first + i)
+                if slack < 0.0:
+                    episode.max_lateness_s = max(episode.max_lateness_s, -float(slack))
 
     def _finish(self, index: int, timer: Any) -> None:
         timer.cancel()
@@ -299,14 +320,20 @@ class Supervisor(Node):
             error_xy=_nan_m(m.error_xy_nm[0]), error_xyz=_nan_m(m.error_xyz_nm[0]),
             mae=[_nan_m(v) for v in m.mae_nm[0]],
             mean_counts_per_scan=float(m.mean_counts_per_scan[0]),
-            count_rate=float(m.count_rate_kcps[0]) * 1e3)
+            count_rate=float(m.count_rate_kcps[0]) * 1e3,
+            loop_delay_scans=state.loop_delay_scans,
+            deadline_misses=sum(1 for k in state.deadline_missed
+                                if k < int(m.tracked_scans[0])),
+            max_lateness=state.max_lateness_s)
         result.header.stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
         self._result_pub.publish(result)
         self.results.append(result)
         self.get_logger().info(
             f"episode {episode.episode_index}: tracked {result.tracking_time:.3f} s "
             f"of {episode.duration:.3f} s{' (lost)' if result.lost else ''}, "
-            f"E_xy {result.error_xy * 1e9:.1f} nm, E_xyz {result.error_xyz * 1e9:.1f} nm")
+            f"E_xy {result.error_xy * 1e9:.1f} nm, E_xyz {result.error_xyz * 1e9:.1f} nm, "
+            f"{result.deadline_misses} deadline misses (loop delay {result.loop_delay_scans} "
+            f"scans)")
 
     def destroy_node(self) -> None:
         self._timing.write(episodes_published=len(self.results))

@@ -18,6 +18,9 @@ SUMMARY_FIELDS = (
     ("mae_z_nm", "MAE z [nm]", "{:.1f}"),
     ("mean_counts_per_scan", "counts per scan C", "{:.2f}"),
     ("count_rate_kcps", "count rate [kcps]", "{:.1f}"),
+    ("loop_delay_scans", "loop delay m [scans]", "{:.0f}"),
+    ("deadline_misses", "deadline misses", "{:.0f}"),
+    ("max_lateness_us", "latest command [us late]", "{:.0f}"),
     # not measured: eq. (9) of the configuration, the free particle's first-passage time
     ("tau_s", "tau = R^2/(6D), model [s]", "{:.3f}"),
 )
