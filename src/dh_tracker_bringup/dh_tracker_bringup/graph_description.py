@@ -170,13 +170,15 @@ def loop_delay_scans(clock_mode: str, layout: str = DEFAULT_LAYOUT,
 
 
 def loop_delay_file(m: int, directory: str | None = None) -> str:
-    """A params file setting the instrument's ``loop_delay_scans`` to m (written once, in
-    the temporary folder unless ``directory``; the same path for the same m)."""
+    """A params file setting ``loop_delay_scans`` to m for the instrument (which measures
+    by it) and the tracker (whose ml command predicts by it), written once, in the temporary
+    folder unless ``directory``; the same path for the same m."""
     import tempfile
 
     directory = directory or tempfile.gettempdir()
     path = os.path.join(directory, f"dh_tracker_loop_delay_{int(m)}.yaml")
-    text = f"instrument:\n  ros__parameters:\n    loop_delay_scans: {int(m)}\n"
+    text = "".join(f"{node}:\n  ros__parameters:\n    loop_delay_scans: {int(m)}\n"
+                   for node in ("instrument", "tracker"))
     try:
         with open(path) as f:
             if f.read() == text:

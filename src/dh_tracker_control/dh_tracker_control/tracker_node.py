@@ -83,6 +83,9 @@ TRACKER_PARAMS = (
     Param("ml_rate_hz", 2000.0, "ml motion model: scan rate, Hz", 1e-3, 1e6),
     Param("ml_iterations", 3, "ml: Fisher-scoring steps per scan", 1, 50),
     Param("ml_velocity_gain", 0.0, "ml: drift integral gain (0: no drift term)", 0.0, 1.0),
+    Param("loop_delay_scans", 0,
+          "m, the loop's declared delay (the command answering scan k acts on scan k + 1 + m): "
+          "the ml command predicts the particle m + 1 scans ahead", 0, 10_000),
     Param("scan_queue_depth", 1000,
           "photon_scan messages kept for the tracker (1: always act on the newest scan, "
           "as real time wants; lockstep has one scan in flight)", 1, 100_000, read_only=True),
@@ -95,7 +98,8 @@ def ml_parts(values: dict[str, Any]) -> tuple[PsfModel, MlSettings]:
                      values["ml_lobe_sigma_nm"], values["rotation_rad_per_nm"],
                      values["ml_background_counts"])
     settings = MlSettings(values["ml_diffusion_um2_per_s"], 1.0 / values["ml_rate_hz"],
-                          int(values["ml_iterations"]), velocity_gain=values["ml_velocity_gain"])
+                          int(values["ml_iterations"]), velocity_gain=values["ml_velocity_gain"],
+                          delay_scans=int(values["loop_delay_scans"]))
     return model, settings
 
 

@@ -114,6 +114,8 @@ OPTIONS: tuple[Option, ...] = (
     Option("k2_nm_per_count", 2.0, "gain on e_y, nm per count", 0.0, 1e4),
     Option("gamma_nm", 500.0, "loss threshold gamma, nm", 1e-9, 1e6),
     Option("rate_hz", 2000.0, "scan rate, Hz", 1.0, 1e5),
+    Option("delay_scans", 0, "the loop's delay m: the command answering scan k acts on scan "
+           "k + 1 + m (with m > 0 the delay-compensated command, a = |K| J)", 0, 10_000),
 )
 
 _BY_NAME = {o.name: o for o in OPTIONS}
@@ -241,7 +243,8 @@ def prepare(values: Mapping[str, Any]) -> TuningJob:
         controller=ControllerConfig(k1_nm_per_count=o["k1_nm_per_count"],
                                     k2_nm_per_count=o["k2_nm_per_count"],
                                     rotation_rad_per_nm=o["rotation_rad_per_nm"]),
-        gamma_nm=o["gamma_nm"], duration_s=float(duration))
+        gamma_nm=o["gamma_nm"], duration_s=float(duration),
+        delay_scans=int(o["delay_scans"]), delay_compensation=int(o["delay_scans"]) > 0)
     cfg = TuneConfig(
         **{k: o[k] for k in _TUNE_FIELDS},
         bounds=tuple(tuple(float(v) for v in o[b]) for b in _BOUND_OPTIONS),
@@ -282,8 +285,20 @@ def tuned_parameters(theta: Sequence[float], base: Any, geometry_reading: str
             "z_error_sign": int(c.controller.z_error_sign),
             "min_peak_separation_rad": float(c.controller.min_peak_separation_rad),
             "rotation_rad_per_nm": float(c.controller.rotation_rad_per_nm),
+            **_compensation(c),
         },
     }
+
+
+def _compensation(c: Any) -> dict[str, Any]:
+    """The tracker's delay-compensated command as tuned (only for a delayed loop)."""
+    if not c.delay_compensation:
+        return {}
+    from dh_tracker_control.core.tracker import loop_gains_of
+
+    a = loop_gains_of(c.controller.gains)
+    return {"delay_compensation": True, "compensation_loop_gain_xy": float(a[0]),
+            "compensation_loop_gain_z": float(a[2])}
 
 
 def _json_float(x: float) -> float | None:

@@ -18,8 +18,10 @@ axis and the drift estimate), by ``iterations`` Fisher-scoring steps from the pr
 over scans with the motion model x[k+1] = x[k] + v + w, w ~ N(0, 2 D T I). The drift v
 (nm per scan) is an integral term: v += velocity_gain * innovation.
 
-Control: the stage is commanded to the predicted particle position for the next scan,
-x_hat + v (gain 1 on the estimate, "deadbeat"). The filter's state is the particle position
+Control: the stage is commanded to the predicted particle position for the scan the
+command will act on: with a loop delay of m scans (the command answering scan k acts on
+scan k + 1 + m) that is x_hat + (m + 1) v (gain 1 on the estimate, "deadbeat"; m = 0: the
+next scan, x_hat + v). The filter's state is the particle position
 in the stage frame, so a scan whose centre is not where it was commanded (stage lag,
 clipping, a restarted stage) is handled: the prior offset is x_hat + v - centre.
 
@@ -89,6 +91,7 @@ class MlSettings:
         max_step_nm: clip of each step per axis, nm.
         initial_sigma_nm: prior std of the first scan's offset per axis, nm.
         velocity_gain: drift integral gain (0: no drift term).
+        delay_scans: the loop's delay m: the command is the prediction m + 1 scans ahead.
     """
 
     diffusion_um2_per_s: float = 1.0
@@ -97,8 +100,11 @@ class MlSettings:
     max_step_nm: float = 300.0
     initial_sigma_nm: float = 100.0
     velocity_gain: float = 0.0
+    delay_scans: int = 0
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "delay_scans",
+                           check_int_range("loop_delay_scans", self.delay_scans, 0, 10_000))
         check_range("ml_diffusion_um2_per_s", self.diffusion_um2_per_s, 0.0, 1e3)
         check_range("ml_period_s", self.period_s, 0.0, 10.0, low_open=True)
         object.__setattr__(self, "iterations",
@@ -111,6 +117,11 @@ class MlSettings:
     def process_var_nm2(self) -> float:
         """2 D T, the per-axis variance of one scan's Brownian step, nm^2."""
         return 2.0 * self.diffusion_um2_per_s * 1e6 * self.period_s
+
+    @property
+    def lead_scans(self) -> float:
+        """m + 1: how many scans ahead the command predicts the particle."""
+        return float(self.delay_scans + 1)
 
 
 def _col(value: ArrayLike, batch: int) -> Array:
@@ -219,11 +230,11 @@ class MlTracker:
         self.velocity = self.velocity + s.velocity_gain * (delta - prior_mean)
         self.x_hat = centre + delta
         self.cov = cov
-        return self.x_hat + self.velocity
+        return self.x_hat + s.lead_scans * self.velocity
 
 
 def _scan_step(counts, qx, qy, centre, x_hat, cov, vel, first, g, big_r, inv_var, kt, nb,
-               q_var, init_var, v_gain, iterations, max_step, command):
+               q_var, init_var, v_gain, iterations, max_step, lead, command):
     """One scan of :class:`MlTracker` for one filter, element by element (numba-compiled by
     :class:`SingleScanMl` when numba is installed; plain Python otherwise). Updates
     ``x_hat``, ``cov``, ``vel`` in place and writes the command; the same arithmetic as
@@ -295,7 +306,7 @@ def _scan_step(counts, qx, qy, centre, x_hat, cov, vel, first, g, big_r, inv_var
     x_hat[1] = centre[1] + d1
     x_hat[2] = centre[2] + d2
     for r in range(3):
-        command[r] = x_hat[r] + vel[r]
+        command[r] = x_hat[r] + lead * vel[r]
 
 
 def inverse3_into(m, out):
@@ -363,7 +374,7 @@ class SingleScanMl:
         self._args = (m.peak_counts, m.lobe_radius_nm, 1.0 / m.lobe_sigma_nm**2,
                       m.rotation_rad_per_nm, m.background_counts, s.process_var_nm2,
                       s.initial_sigma_nm**2, s.velocity_gain, int(s.iterations),
-                      s.max_step_nm)
+                      s.max_step_nm, s.lead_scans)
         self.reset()
 
     def reset(self) -> None:

@@ -28,8 +28,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from dh_tracker_common.core.validation import ConfigError, check_range
 
-__all__ = ["ESTIMATORS", "ControllerConfig", "Estimate", "SingleScanEstimator",
-           "compensated_command_nm", "estimate", "next_command_nm"]
+__all__ = ["ESTIMATORS", "LOOP_GAIN_PER_GAIN", "ControllerConfig", "Estimate",
+           "SingleScanEstimator", "compensated_command_nm", "estimate", "loop_gains_of",
+           "next_command_nm"]
 
 Array = NDArray[np.float64]
 
@@ -158,6 +159,16 @@ def next_command_nm(centre_nm: ArrayLike, est: Estimate, config: ControllerConfi
     """
     signals = np.stack([est.e_x, est.e_y, est.theta_hat], axis=-1)
     return np.asarray(centre_nm, dtype=float) + config.gains * signals
+
+
+#: J per axis: the loop gain a = K J of eq. (8) per unit of gain (0.24 at the paper's
+#: k1 = k2 = 2 nm/count, 0.07 at its k3 = 62.19 nm/rad), for the compensated command's a
+LOOP_GAIN_PER_GAIN = (0.12, 0.12, 0.07 / 62.19)
+
+
+def loop_gains_of(gains: ArrayLike) -> Array:
+    """The loop gain a = |K| J per axis of eq. (8) gains ``(..., 3)`` (LOOP_GAIN_PER_GAIN)."""
+    return np.abs(np.asarray(gains, dtype=float)) * np.asarray(LOOP_GAIN_PER_GAIN)
 
 
 def compensated_command_nm(centre_nm: ArrayLike, last_command_nm: ArrayLike, est: Estimate,

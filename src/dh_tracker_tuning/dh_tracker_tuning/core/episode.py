@@ -15,17 +15,19 @@ give the same episode for the same seed.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from dh_tracker_common.core.validation import check_range
+from dh_tracker_common.core.validation import check_int_range, check_range
 from dh_tracker_control.core.ml_tracker import MlSettings, MlTracker, PsfModel
 from dh_tracker_control.core.tracker import (
     ControllerConfig,
     compensated_command_nm,
     estimate,
+    loop_gains_of,
     next_command_nm,
 )
 from dh_tracker_sim.core.config import MotionConfig, PsfConfig, ScanConfig, StageConfig
@@ -78,6 +80,12 @@ class EpisodeConfig:
         duration_s: episode length, s.
         ml_model_scale: the ML filter's model errors (estimator ``ml`` only); default: the
             filter is calibrated to the simulated instrument exactly.
+        delay_scans: the loop's delay m: the command answering scan k acts on scan k + 1 + m
+            (scan j is measured at the stage position commanded from scan max(0, j - 1 - m);
+            the graph's ``loop_delay_scans``); the ML filter predicts m + 1 scans ahead.
+        delay_compensation: the paper's estimator with the delay-compensated command
+            (core.tracker.compensated_command_nm) with a = |K| J (core.tracker.loop_gains_of)
+            instead of eq. (8); the tracker node's ``delay_compensation``.
     """
 
     psf: PsfConfig = field(default_factory=PsfConfig)
@@ -88,8 +96,12 @@ class EpisodeConfig:
     gamma_nm: float = 500.0
     duration_s: float = 30.0
     ml_model_scale: MlModelScale = field(default_factory=MlModelScale)
+    delay_scans: int = 0
+    delay_compensation: bool = False
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "delay_scans",
+                           check_int_range("delay_scans", self.delay_scans, 0, 10_000))
         check_range("gamma_nm", self.gamma_nm, 0.0, 1e6, low_open=True)
         check_range("duration_s", self.duration_s, 0.0, 1e5, low_open=True)
 
@@ -149,7 +161,7 @@ def ml_for_episode(config: EpisodeConfig, batch: int) -> MlTracker:
                      max(psf.background_counts, 1e-9) * e.background)
     settings = MlSettings(config.motion.diffusion_um2_per_s * e.diffusion, config.scan.period_s,
                           ctrl.ml_iterations, ctrl.ml_max_step_nm, ctrl.ml_initial_sigma_nm,
-                          ctrl.ml_velocity_gain)
+                          ctrl.ml_velocity_gain, config.delay_scans)
     return MlTracker(batch, model, settings)
 
 
@@ -160,7 +172,7 @@ def run_episodes(
     trajectories_nm: ArrayLike | None = None,
     record: bool = False,
     stop_on_loss: bool = True,
-    delay_scans: int = 0,
+    delay_scans: int | None = None,
     compensation_loop_gains: ArrayLike | None = None,
 ) -> EpisodeBatch:
     """Run closed-loop episodes, one per seed.
@@ -173,16 +185,23 @@ def run_episodes(
             episode's scans; replaces the seed's own trajectory (replay of recorded episodes).
         record: keep the per-scan :class:`EpisodeTrace` (memory O(B K n)).
         stop_on_loss: stop once every episode of the batch is lost.
-        delay_scans: an extra loop delay of m scans: scan j (j >= 1) is measured at the
-            stage position that answered scan max(0, j - 1 - m) (the instrument's
-            ``inject_delay_scans`` in a lockstep graph); 0: the undelayed loop.
+        delay_scans: the loop's delay m (None: ``config.delay_scans``): scan j (j >= 1) is
+            measured at the stage position that answered scan max(0, j - 1 - m) (the
+            graph's ``loop_delay_scans``); 0: the undelayed loop.
         compensation_loop_gains: the tracker's ``delay_compensation`` with these loop
-            gains (x, y, z) (core.tracker.compensated_command_nm); None: eq. (8).
+            gains (x, y, z) (core.tracker.compensated_command_nm); None: eq. (8), or with
+            ``config.delay_compensation`` a = |K| J.
 
     Returns:
         :class:`EpisodeBatch` with the metrics of each episode.
     """
     seeds = np.atleast_1d(np.asarray(seeds)).astype(np.uint64)
+    if delay_scans is None:
+        delay_scans = config.delay_scans
+    elif delay_scans != config.delay_scans:
+        config = dataclasses.replace(config, delay_scans=int(delay_scans))  # the ML lead
+    if compensation_loop_gains is None and config.delay_compensation:
+        compensation_loop_gains = loop_gains_of(config.controller.gains)
     batch = seeds.size
     steps = n_scans(config)
     period = config.scan.period_s

@@ -64,7 +64,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from dh_tracker_control.core.tracker import Estimate
+from dh_tracker_control.core.tracker import Estimate, loop_gains_of
 from dh_tracker_sim.core.metrics import EpisodeMetrics, MetricsAccumulator
 from dh_tracker_sim.core.physics import stage_step_nm
 from dh_tracker_sim.core.rng import Stream, uniform
@@ -584,7 +584,8 @@ def evaluate_batch(
     if fused:
         return _evaluate_fused(theta, base, seeds, particle, live, tables, steps, lag_xy,
                                lag_z, stop_on_loss, drop_lost, threads)
-    if base.controller.estimator != "halves":
+    if base.controller.estimator != "halves" or base.delay_scans or base.delay_compensation:
+        # (the vectorised loop has neither the ML filter nor a loop delay)
         return _evaluate_rows_reference(theta, configs, seeds, particle, stop_on_loss)
     index = np.arange(n_max, dtype=np.uint64)
     seed_col = seeds[:, None]
@@ -665,7 +666,7 @@ def _ml_params(base: EpisodeConfig) -> NDArray[np.float64] | None:
     # The model's factors on G, lobe distance, 1 / (2 sigma^2), k_theta, N_B.
     return np.array([ctrl.ml_iterations, ctrl.ml_max_step_nm, ctrl.ml_initial_sigma_nm**2, q,
                      ctrl.ml_velocity_gain, e.peak, e.lobe_radius, 1.0 / e.sigma**2,
-                     e.rotation, e.background], dtype=float)
+                     e.rotation, e.background, base.delay_scans + 1.0], dtype=float)
 
 
 def _evaluate_rows_reference(theta: Array, configs: list[EpisodeConfig], seeds,
@@ -700,7 +701,8 @@ def _evaluate_fused(theta: Array, base: EpisodeConfig, seeds: NDArray[np.uint64]
             background_counts=psf.background_counts, lag_xy=lag_xy, lag_z=lag_z,
             travel_xy_nm=base.stage.travel_xy_nm, travel_z_nm=base.stage.travel_z_nm,
             gamma_nm=base.gamma_nm, steps=steps, min_scans=min_scans, threads=threads,
-            ml_params=_ml_params(base))
+            ml_params=_ml_params(base), delay_scans=base.delay_scans,
+            loop_gains=loop_gains_of(rows.gains) if base.delay_compensation else None)
 
     if drop_lost:
         # Each row stops at its loss; the numpy loop ends when the last row is lost.

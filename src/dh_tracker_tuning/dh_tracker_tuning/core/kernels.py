@@ -157,7 +157,8 @@ def _stage_step(sx, sy, sz, cx, cy, cz, travel_xy, travel_z, ideal, lag_xy, lag_
 def _run_row(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
              table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation,
              background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma, steps,
-             min_scans, tracked_out, alive_out, sums_out, scans_out, rate, counts):
+             min_scans, tracked_out, alive_out, sums_out, scans_out, rate, counts, delay,
+             loop_gains, compensate, hist):
     e = row_episode[b]
     n = n_row[b]
     t = table_index[b]
@@ -166,12 +167,28 @@ def _run_row(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_
     k1 = gains[b, 0]
     k2 = gains[b, 1]
     k3 = gains[b, 2]
+    a1 = loop_gains[b, 0]
+    a2 = loop_gains[b, 1]
+    a3 = loop_gains[b, 2]
     neg_rot = -rotation
     seed_prefix = _mix(_mix(np.uint64(seeds[e])) ^ _PHOTONS)
     # The stage starts at the origin as particle[:, 0] * 0.0 (keeping the zero's sign).
     sx = particle[e, 0, 0] * 0.0
     sy = particle[e, 0, 1] * 0.0
     sz = particle[e, 0, 2] * 0.0
+    ux = sx                    # the compensated law's last command: the first stage
+    uy = sy
+    uz = sz
+    # A loop delay of m scans: scan j is measured at the stage commanded from scan
+    # max(0, j - 1 - m) (hist: the last m + 1 commanded positions, a ring); (lx, ly, lz):
+    # the stage's newest commanded position, which it steps from.
+    ring = delay + 1
+    lx = sx
+    ly = sy
+    lz = sz
+    hist[0, 0] = sx
+    hist[0, 1] = sy
+    hist[0, 2] = sz
     alive = True
     tracked = 0
     acc = np.zeros(6)          # SUM_FIELDS of this row (a local: no false sharing)
@@ -204,18 +221,39 @@ def _run_row(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_
                 best2 = v
                 second = j
         theta_hat = theta_tab[t, first, second] if total > 0 else 0.0
-        # Eq. (8) from the scan centre, then the metrics of this scan.
-        cx = sx + k1 * e_x
-        cy = sy + k2 * e_y
-        cz = sz + k3 * theta_hat
+        # Eq. (8) from the scan centre (or the delay-compensated command from the last
+        # command, compensated_command_nm), then the metrics of this scan.
+        if compensate:
+            cx = (1.0 - a1) * ux + a1 * sx + k1 * e_x
+            cy = (1.0 - a2) * uy + a2 * sy + k2 * e_y
+            cz = (1.0 - a3) * uz + a3 * sz + k3 * theta_hat
+            ux = cx
+            uy = cy
+            uz = cz
+        else:
+            cx = sx + k1 * e_x
+            cy = sy + k2 * e_y
+            cz = sz + k3 * theta_hat
         alive = _account(acc, alive, sx - xpx, sy - xpy, sz - xpz, total, gamma)
         scans = k + 1
         if alive:
             tracked += 1
         elif scans >= min_scans:
             break
-        sx, sy, sz = _stage_step(sx, sy, sz, cx, cy, cz, travel_xy, travel_z, ideal, lag_xy,
-                                 lag_z)
+        if delay == 0:
+            sx, sy, sz = _stage_step(sx, sy, sz, cx, cy, cz, travel_xy, travel_z, ideal,
+                                     lag_xy, lag_z)
+        else:
+            lx, ly, lz = _stage_step(lx, ly, lz, cx, cy, cz, travel_xy, travel_z, ideal,
+                                     lag_xy, lag_z)
+            j = k + 1
+            hist[j % ring, 0] = lx
+            hist[j % ring, 1] = ly
+            hist[j % ring, 2] = lz
+            src = max(1, j - delay) % ring
+            sx = hist[src, 0]
+            sy = hist[src, 1]
+            sz = hist[src, 2]
     tracked_out[b] = tracked
     alive_out[b] = alive
     sums_out[b, :] = acc
@@ -231,7 +269,7 @@ def _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, si
                 table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation,
                 background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma, steps,
                 min_scans, tracked_out, alive_out, sums_out, scans_out, rate, counts, ml_par,
-                qx, qy):
+                qx, qy, delay, hist):
     """:func:`_run_row` with the ML estimator-controller (core.ml_tracker) in place of the
     half sums and eq. (8); the photon and stage arithmetic is the same. The filter's model
     is the instrument's times the factors ``ml_par[5:10]`` (1 when calibrated)."""
@@ -250,6 +288,16 @@ def _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, si
     sx = particle[e, 0, 0] * 0.0
     sy = particle[e, 0, 1] * 0.0
     sz = particle[e, 0, 2] * 0.0
+    # A loop delay of m scans: scan j is measured at the stage commanded from scan
+    # max(0, j - 1 - m) (hist: the last m + 1 commanded positions, a ring); (lx, ly, lz):
+    # the stage's newest commanded position, which it steps from.
+    ring = delay + 1
+    lx = sx
+    ly = sy
+    lz = sz
+    hist[0, 0] = sx
+    hist[0, 1] = sy
+    hist[0, 2] = sz
     alive = True
     tracked = 0
     acc = np.zeros(6)          # SUM_FIELDS of this row (a local: no false sharing)
@@ -259,6 +307,7 @@ def _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, si
     init_var = ml_par[2]
     q_var = ml_par[3]
     v_gain = ml_par[4]
+    lead = ml_par[10]          # m + 1: the command predicts the scan it will act on
     for i in range(n):
         qx[i] = off_x[b, i]
         qy[i] = off_y[b, i]
@@ -367,17 +416,29 @@ def _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, si
         hx = sx + dx_
         hy = sy + dy_
         hz = sz + dz_
-        cx = hx + vx
-        cy = hy + vy
-        cz = hz + vz
+        cx = hx + lead * vx
+        cy = hy + lead * vy
+        cz = hz + lead * vz
         alive = _account(acc, alive, sx - xpx, sy - xpy, sz - xpz, total, gamma)
         scans = k + 1
         if alive:
             tracked += 1
         elif scans >= min_scans:
             break
-        sx, sy, sz = _stage_step(sx, sy, sz, cx, cy, cz, travel_xy, travel_z, ideal, lag_xy,
-                                 lag_z)
+        if delay == 0:
+            sx, sy, sz = _stage_step(sx, sy, sz, cx, cy, cz, travel_xy, travel_z, ideal,
+                                     lag_xy, lag_z)
+        else:
+            lx, ly, lz = _stage_step(lx, ly, lz, cx, cy, cz, travel_xy, travel_z, ideal,
+                                     lag_xy, lag_z)
+            j = k + 1
+            hist[j % ring, 0] = lx
+            hist[j % ring, 1] = ly
+            hist[j % ring, 2] = lz
+            src = max(1, j - delay) % ring
+            sx = hist[src, 0]
+            sy = hist[src, 1]
+            sz = hist[src, 2]
     tracked_out[b] = tracked
     alive_out[b] = alive
     sums_out[b, :] = acc
@@ -388,7 +449,7 @@ def _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, si
 def _run_rows_ml(seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
                  table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation,
                  background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma, steps,
-                 min_scans, tracked_out, alive_out, sums_out, scans_out, ml_par):
+                 min_scans, tracked_out, alive_out, sums_out, scans_out, ml_par, delay):
     n_rows = n_row.size
     n_max = off_x.shape[1]
     for b in prange(n_rows):
@@ -396,11 +457,12 @@ def _run_rows_ml(seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign
         counts = np.empty(n_max, dtype=np.int64)
         qx = np.empty(n_max)
         qy = np.empty(n_max)
+        hist = np.empty((delay + 1, 3))
         _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
                     table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var,
                     rotation, background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma,
                     steps, min_scans, tracked_out, alive_out, sums_out, scans_out, rate,
-                    counts, ml_par, qx, qy)
+                    counts, ml_par, qx, qy, delay, hist)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -408,54 +470,59 @@ def _run_rows_ml_serial(seeds, particle, row_episode, n_row, off_x, off_y, sign_
                         table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var,
                         rotation, background, lag_xy, lag_z, ideal, travel_xy, travel_z,
                         gamma, steps, min_scans, tracked_out, alive_out, sums_out, scans_out,
-                        ml_par):
+                        ml_par, delay):
     """:func:`_run_rows_ml` in the calling thread."""
     n_max = off_x.shape[1]
     rate = np.empty(n_max)
     counts = np.empty(n_max, dtype=np.int64)
     qx = np.empty(n_max)
     qy = np.empty(n_max)
+    hist = np.empty((delay + 1, 3))
     for b in range(n_row.size):
         _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
                     table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var,
                     rotation, background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma,
                     steps, min_scans, tracked_out, alive_out, sums_out, scans_out, rate,
-                    counts, ml_par, qx, qy)
+                    counts, ml_par, qx, qy, delay, hist)
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
 def _run_rows(seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y, table_index,
               allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation, background,
               lag_xy, lag_z, ideal, travel_xy, travel_z, gamma, steps, min_scans,
-              tracked_out, alive_out, sums_out, scans_out):
+              tracked_out, alive_out, sums_out, scans_out, delay, loop_gains, compensate):
     n_rows = n_row.size
     n_max = off_x.shape[1]
     n_chunks = (n_rows + CHUNK_ROWS - 1) // CHUNK_ROWS
     for chunk in prange(n_chunks):     # run with parallel chunk size 1: dynamic
         rate = np.empty(n_max)
         counts = np.empty(n_max, dtype=np.int64)
+        hist = np.empty((delay + 1, 3))
         for b in range(chunk * CHUNK_ROWS, min(n_rows, (chunk + 1) * CHUNK_ROWS)):
             _run_row(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x,
                      sign_y, table_index, allowed, theta_tab, peak, lobe, gains,
                      inv_two_var, rotation, background, lag_xy, lag_z, ideal, travel_xy,
                      travel_z, gamma, steps, min_scans, tracked_out, alive_out, sums_out,
-                     scans_out, rate, counts)
+                     scans_out, rate, counts, delay, loop_gains, compensate, hist)
 
 
 @numba.njit(cache=True, nogil=True)
 def _run_rows_serial(seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
                      table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation,
                      background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma, steps,
-                     min_scans, tracked_out, alive_out, sums_out, scans_out):
+                     min_scans, tracked_out, alive_out, sums_out, scans_out, delay, loop_gains,
+                     compensate):
     """:func:`_run_rows` in the calling thread (no threading layer: fork-safe)."""
     n_max = off_x.shape[1]
     rate = np.empty(n_max)
     counts = np.empty(n_max, dtype=np.int64)
+    hist = np.empty((delay + 1, 3))
     for b in range(n_row.size):
         _run_row(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
                  table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation,
                  background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma, steps,
-                 min_scans, tracked_out, alive_out, sums_out, scans_out, rate, counts)
+                 min_scans, tracked_out, alive_out, sums_out, scans_out, rate, counts, delay,
+                 loop_gains, compensate, hist)
 
 
 def max_threads() -> int:
@@ -471,7 +538,8 @@ def run_rows(
     lobe_sigma_nm: float, rotation_rad_per_nm: float, background_counts: float,
     lag_xy: float, lag_z: float, travel_xy_nm: float, travel_z_nm: float, gamma_nm: float,
     steps: int, min_scans: int = 0, threads: int | None = None,
-    ml_params: np.ndarray | None = None,
+    ml_params: np.ndarray | None = None, delay_scans: int = 0,
+    loop_gains: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Run B rows' closed loops to their loss (or ``steps`` scans).
 
@@ -497,8 +565,13 @@ def run_rows(
         ml_params: None for the paper's estimator; else the ML estimator-controller
             (:mod:`~dh_tracker_control.core.ml_tracker`, its model calibrated to each row's
             G and R and the shared sigma, k_theta, N_B) with ``[iterations, max_step_nm,
-            initial_var_nm2, process_var_nm2, velocity_gain]``. Its floating-point sums
-            run in another order than the numpy filter's: equal to ~1e-12 nm, not bit for bit.
+            initial_var_nm2, process_var_nm2, velocity_gain, 5 model factors, m + 1]``. Its
+            floating-point sums run in another order than the numpy filter's: equal to
+            ~1e-12 nm, not bit for bit.
+        delay_scans: the loop's delay m (scan j measured at the stage commanded from scan
+            max(0, j - 1 - m), as run_episodes).
+        loop_gains: ``(B, 3)``: the paper's estimator with the delay-compensated command
+            and these loop gains a (None: eq. 8).
 
     Returns:
         ``(tracked, alive, sums, scans)``: tracked scans ``(B,)`` int64, still tracked
@@ -532,8 +605,13 @@ def run_rows(
             float(gamma_nm), int(steps), int(min_scans), tracked, alive, sums, scans)
     serial, parallel = _run_rows_serial, _run_rows
     if ml_params is not None:
-        args = args + (np.ascontiguousarray(ml_params, dtype=np.float64),)
+        args = args + (np.ascontiguousarray(ml_params, dtype=np.float64), int(delay_scans))
         serial, parallel = _run_rows_ml_serial, _run_rows_ml
+    else:
+        compensate = loop_gains is not None
+        gains_a = np.zeros((n_rows, 3)) if loop_gains is None else loop_gains
+        args = args + (int(delay_scans), np.ascontiguousarray(gains_a, dtype=np.float64),
+                       bool(compensate))
     if threads == 1 or (threads is None and numba.get_num_threads() == 1):
         # One thread: the serial kernel, which never starts numba's thread pool (safe in
         # forked worker processes).

@@ -66,6 +66,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--ml-model-scale", default=",".join(f"{x:g}" for x in d.ml_model_scale),
                    help="the ML filter's model errors: factors on G, lobe distance, sigma, "
                         "k_theta, D, N_B (1 = calibrated; a model-mismatch study)")
+    p.add_argument("--delay-scans", type=int, default=d.delay_scans,
+                   help="the loop's delay m: the command answering scan k acts on scan "
+                        "k + 1 + m (tuned and evaluated for it; the paper's estimator with its "
+                        "delay-compensated command)")
     p.add_argument("--alpha", type=float, default=d.alpha, help="J weight of C-bar, s/count")
     p.add_argument("--lambda-std", type=float, default=d.lambda_std, help="J weight of Std(T)")
     p.add_argument("--eval-seed-start", type=int, default=d.eval_seed_start,
@@ -168,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
             eval_seed_start=args.eval_seed_start, pso_seed=args.pso_seed,
             ml_velocity_gain=args.ml_velocity_gain,
             ml_model_scale=_floats(args.ml_model_scale, "ml_model_scale"),
-            executor=args.executor,
+            delay_scans=args.delay_scans, executor=args.executor,
             workers=args.workers, dask_scheduler_address=args.dask_scheduler_address,
             fig4_d=args.fig4_d)
         if len(options.drift_nm_per_s) != 3:

@@ -111,6 +111,9 @@ class EvaluateOptions:
     ml_velocity_gain: float = 0.0
     #: the ML filter's model errors: factors on (G, lobe distance, sigma, k_theta, D, N_B)
     ml_model_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    #: the loop's delay m (the command answering scan k acts on scan k + 1 + m): tuned and
+    #: evaluated for it; the paper's estimator then runs its delay-compensated command
+    delay_scans: int = 0
     executor: str = "serial"
     workers: int = 1
     dask_scheduler_address: str = ""
@@ -158,6 +161,10 @@ class EvaluateOptions:
             MlModelScale(*self.ml_model_scale)
         except ValueError as exc:
             raise OptionError(str(exc)) from None
+        if isinstance(self.delay_scans, bool) or not isinstance(self.delay_scans, int) \
+                or not 0 <= self.delay_scans <= 10_000:
+            raise OptionError(f"delay_scans = {self.delay_scans!r} is invalid; expected an "
+                              "integer from 0 to 10000 scans")
         if not isinstance(self.workers, int) or self.workers < 1:
             raise OptionError(f"workers = {self.workers!r} is invalid; expected an integer >= 1")
         if self.episodes and not Path(self.episodes).is_dir():
@@ -181,6 +188,8 @@ class EvaluateOptions:
         for name in ("out", "diffusions", "estimators", "executor", "workers",
                      "dask_scheduler_address", "fig4_d"):
             fields.pop(name)
+        if not fields["delay_scans"]:
+            fields.pop("delay_scans")       # (the keys of results made before it existed)
         return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -191,7 +200,9 @@ def _base(d: float, options: EvaluateOptions, estimator: str, duration_s: float
         controller=ControllerConfig(estimator=estimator,
                                     ml_velocity_gain=options.ml_velocity_gain),
         gamma_nm=options.gamma_nm, duration_s=float(duration_s),
-        ml_model_scale=MlModelScale(*options.ml_model_scale))
+        ml_model_scale=MlModelScale(*options.ml_model_scale),
+        delay_scans=options.delay_scans,
+        delay_compensation=estimator == "halves" and options.delay_scans > 0)
 
 
 def _tune_config(options: EvaluateOptions, estimator: str) -> TuneConfig:
