@@ -3,7 +3,7 @@ numpy per scan) and the fused evaluator's kernel, beside the paper's estimator.
 
     python bench/bench_ml_scan.py --out bench/results/ml_scan.json
 
-Target (issue 11): <= 100 us per scan in the node at 2 kHz.
+Target: <= 100 us per scan in the node at 2 kHz.
 """
 
 from __future__ import annotations
