@@ -23,14 +23,16 @@ import pytest
 from dh_tracker_bringup import graph
 from dh_tracker_bringup.graph_description import (
     LAYOUTS,
-    loop_delay_file,
     loop_delay_scans,
     params_files,
     process_env,
     processes,
     realtime_priority,
+    selection_files,
+    tuned_params_file,
 )
 
+CONFIG = Path(__file__).resolve().parents[2] / "config"
 LAUNCH_FILE = (Path(__file__).resolve().parents[2]
                / "src/dh_tracker_bringup/launch/tracker.launch.py")
 
@@ -130,7 +132,7 @@ def _as_command(node: _Recorded) -> list[str]:
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 def test_launch_file_starts_what_the_graph_command_starts(launch_stubs, layout, mode):
     nodes = _launch({"layout": layout, "clock_mode": mode})
-    files = params_files(mode) + [loop_delay_file(loop_delay_scans(mode, layout))]
+    files = params_files(mode) + selection_files(mode, layout)
     priority = realtime_priority(mode)
     expected = [graph.process_command(p, files, nice=priority == 0) for p in processes(layout)]
     assert [_as_command(n) for n in nodes] == expected
@@ -155,24 +157,49 @@ def test_launch_file_without_sim_hardware_and_with_a_params_file(launch_stubs, t
     started = {n.kwargs["executable"] for n in nodes}
     assert started == {"tracker", "supervisor"}
     for n in nodes:
-        assert n.kwargs["parameters"] == params_files("lockstep") + [loop_delay_file(0), extra]
+        assert n.kwargs["parameters"] == params_files("lockstep") + selection_files(
+            "lockstep") + [extra]
 
 
-def test_launch_argument_sets_the_loop_delay(launch_stubs):
-    """auto: the layout's real-time delay in real time, 0 in lockstep; a number overrides."""
+def _merged(nodes) -> dict:
+    """{node: {parameter: value}} of the params files of the instrument's process, merged
+    in load order (a later file wins, as in ROS)."""
     import yaml
 
-    def delay(nodes):
-        files = {f for n in nodes for f in n.kwargs["parameters"] if "loop_delay" in f}
-        assert len(files) == 1
-        return yaml.safe_load(open(files.pop()))["instrument"]["ros__parameters"][
-            "loop_delay_scans"]
+    merged: dict = {}
+    files = next(n.kwargs["parameters"] for n in nodes if n.kwargs["executable"] == "instrument")
+    for f in files:
+        for node, section in (yaml.safe_load(open(f)) or {}).items():
+            merged.setdefault(node, {}).update(section.get("ros__parameters", {}))
+    return merged
 
-    assert delay(_launch({"clock_mode": "lockstep"})) == 0
-    assert delay(_launch({"clock_mode": "realtime"})) == loop_delay_scans("realtime")
-    assert delay(_launch({"clock_mode": "lockstep", "loop_delay_scans": "3"})) == 3
+
+def test_launch_arguments_set_the_loop_delay_estimator_and_tuned_settings(launch_stubs):
+    """loop_delay_scans auto: the layout's real-time delay in real time, 0 in lockstep; a
+    number overrides; estimator auto: ml in real time, halves in lockstep; D picks the
+    tuned settings of the nearest shipped D where they exist."""
+    def chosen(args):
+        p = _merged(_launch(args))
+        return (p["instrument"]["loop_delay_scans"], p["tracker"]["loop_delay_scans"],
+                p["tracker"]["estimator"])
+
+    assert chosen({"clock_mode": "lockstep"}) == (0, 0, "halves")
+    m = loop_delay_scans("realtime")
+    assert chosen({"clock_mode": "realtime"}) == (m, m, "ml")
+    assert chosen({"clock_mode": "lockstep", "loop_delay_scans": "3",
+                   "estimator": "ml"}) == (3, 3, "ml")
     with pytest.raises(ValueError, match="loop_delay_scans = -1"):
         _launch({"loop_delay_scans": "-1"})
+    with pytest.raises(ValueError, match="estimator = 'mle'"):
+        _launch({"estimator": "mle"})
+    p = _merged(_launch({"clock_mode": "realtime", "diffusion_um2_per_s": "4"}))
+    assert p["instrument"]["diffusion_um2_per_s"] == p["tracker"]["ml_diffusion_um2_per_s"] == 4
+    tuned = tuned_params_file("ml", m, 4.0, str(CONFIG))
+    if tuned is not None:           # the settings tuned at D = 5, with D = 4 itself
+        import yaml
+
+        shipped = yaml.safe_load(open(tuned))["instrument"]["ros__parameters"]
+        assert p["instrument"]["peak_counts"] == shipped["peak_counts"]
 
 
 def test_launch_file_rejects_an_unknown_layout(launch_stubs):

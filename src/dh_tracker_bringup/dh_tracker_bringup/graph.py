@@ -34,12 +34,11 @@ from .graph_description import (
     NodeSpec,
     ProcessSpec,
     check_graph_params,
-    loop_delay_file,
-    loop_delay_scans,
     params_files,
     process_env,
     processes,
     realtime_priority,
+    selection_files,
 )
 
 __all__ = ["GraphProcess", "main", "node_command", "process_command", "stop_processes"]
@@ -151,6 +150,11 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
                              "miss and the stage holds); default auto: the layout's measured "
                              "delay in real time (1), 0 in lockstep. Lockstep with the real-time "
                              "m is the real-time episode's twin")
+    parser.add_argument("--estimator", default="auto", choices=("auto", "halves", "ml"),
+                        help="estimator-controller: ml (the ML filter), halves (the paper's); "
+                             "auto: ml in real time, halves in lockstep. With the real-time "
+                             "loop delay (1) the settings tuned for it at the shipped D nearest "
+                             "--diffusion-um2-per-s (1, 5, 10) are loaded (config/tuned/)")
     parser.add_argument("--timeout-s", type=float, default=0.0,
                         help="stop the graph after this wall time (0: no limit)")
     return parser.parse_args(argv)
@@ -175,11 +179,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"graph: --realtime-priority: {error}", file=sys.stderr)
         return 2
     try:
-        delay = loop_delay_scans(args.clock_mode, args.layout, args.loop_delay_scans)
+        chosen = selection_files(args.clock_mode, args.layout, loop_delay=args.loop_delay_scans,
+                                 estimator=args.estimator,
+                                 diffusion_um2_per_s=args.diffusion_um2_per_s)
     except ValueError as error:
-        print(f"graph: --loop-delay-scans: {error}", file=sys.stderr)
+        print(f"graph: {error}", file=sys.stderr)
         return 2
-    files = params_files(args.clock_mode) + [loop_delay_file(delay)] + args.params_file
+    files = params_files(args.clock_mode) + chosen + args.params_file
     for f in files:
         if not os.path.isfile(f):
             print(f"graph: params file {f} does not exist", file=sys.stderr)
@@ -191,8 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"graph: {problem}", file=sys.stderr)
         return 2
     instrument = {k: v for k, v in (("episode_duration_s", args.duration_s),
-                                    ("episodes", args.episodes), ("seed", args.seed),
-                                    ("diffusion_um2_per_s", args.diffusion_um2_per_s))
+                                    ("episodes", args.episodes), ("seed", args.seed))
                   if v is not None}
     if args.record:
         if os.path.exists(args.record):

@@ -22,8 +22,9 @@ from dataclasses import dataclass
 
 __all__ = ["CLOCK_MODES", "DEFAULT_LAYOUT", "DEFAULT_REALTIME_PRIORITY", "GRAPH", "LAYOUTS",
            "RECORDER", "NodeSpec", "ProcessSpec", "check_graph_params", "config_dir",
-           "declared_parameters", "loop_delay_file", "loop_delay_scans", "params_files",
-           "process_env", "processes", "realtime_priority"]
+           "declared_parameters", "loop_delay_file", "loop_delay_scans", "params_file",
+           "params_files", "process_env", "processes", "realtime_priority",
+           "resolve_estimator", "selection_files", "tuned_params_file"]
 
 CLOCK_MODES = ("lockstep", "realtime")
 
@@ -169,16 +170,19 @@ def loop_delay_scans(clock_mode: str, layout: str = DEFAULT_LAYOUT,
     return value
 
 
-def loop_delay_file(m: int, directory: str | None = None) -> str:
-    """A params file setting ``loop_delay_scans`` to m for the instrument (which measures
-    by it) and the tracker (whose ml command predicts by it), written once, in the temporary
-    folder unless ``directory``; the same path for the same m."""
+def params_file(content: dict[str, dict[str, object]], directory: str | None = None) -> str:
+    """A params file of ``{node: {parameter: value}}``, written once in the temporary
+    folder (unless ``directory``) under a name made from its content: the same content,
+    the same path (the graph command and the launch file give the nodes the same files)."""
+    import hashlib
     import tempfile
 
-    directory = directory or tempfile.gettempdir()
-    path = os.path.join(directory, f"dh_tracker_loop_delay_{int(m)}.yaml")
-    text = "".join(f"{node}:\n  ros__parameters:\n    loop_delay_scans: {int(m)}\n"
-                   for node in ("instrument", "tracker"))
+    import yaml
+
+    text = yaml.safe_dump({node: {"ros__parameters": params}
+                           for node, params in content.items()}, sort_keys=True)
+    digest = hashlib.sha256(text.encode()).hexdigest()[:12]
+    path = os.path.join(directory or tempfile.gettempdir(), f"dh_tracker_params_{digest}.yaml")
     try:
         with open(path) as f:
             if f.read() == text:
@@ -190,6 +194,68 @@ def loop_delay_file(m: int, directory: str | None = None) -> str:
         f.write(text)
     os.replace(tmp, path)
     return path
+
+
+def loop_delay_file(m: int, directory: str | None = None) -> str:
+    """A params file setting ``loop_delay_scans`` to m for the instrument (which measures
+    by it) and the tracker (whose ml command predicts by it)."""
+    return params_file({node: {"loop_delay_scans": int(m)} for node in ("instrument", "tracker")},
+                       directory)
+
+
+#: estimator-controller per clock mode for ``estimator`` auto: the ML filter in real time
+#: (tuned for the real loop's delay, config/tuned/), the paper's in lockstep (its reference)
+AUTO_ESTIMATOR = {"realtime": "ml", "lockstep": "halves"}
+#: D (um^2/s) of the tuned settings shipped in config/tuned/<estimator>_m<m>_d<D>.yaml
+TUNED_DIFFUSIONS = (1.0, 5.0, 10.0)
+
+
+def resolve_estimator(clock_mode: str, requested: str | None = None) -> str:
+    """``halves`` or ``ml``; ``auto`` / None / '': AUTO_ESTIMATOR of the clock mode.
+
+    Raises:
+        ValueError: for another name.
+    """
+    if requested is None or str(requested).strip() in ("", "auto"):
+        return AUTO_ESTIMATOR[clock_mode]
+    if requested not in ("halves", "ml"):
+        raise ValueError(f"estimator = {requested!r}; expected auto, halves or ml")
+    return str(requested)
+
+
+def tuned_params_file(estimator: str, m: int, d: float, directory: str | None = None
+                      ) -> str | None:
+    """The shipped tuned settings of an estimator at loop delay m for the shipped D nearest
+    to ``d`` (config/tuned/<estimator>_m<m>_d<D>.yaml), or None where none is shipped."""
+    nearest = min(TUNED_DIFFUSIONS, key=lambda t: abs(t - float(d)))
+    path = os.path.join(directory or config_dir(), "tuned",
+                        f"{estimator}_m{int(m)}_d{nearest:g}.yaml")
+    return path if os.path.isfile(path) else None
+
+
+def selection_files(clock_mode: str, layout: str = DEFAULT_LAYOUT, *,
+                    loop_delay: str | int | None = None, estimator: str | None = None,
+                    diffusion_um2_per_s: float | None = None,
+                    directory: str | None = None) -> list[str]:
+    """The params files that the graph command's and the launch file's choices add after
+    the clock mode's: the loop delay and the estimator, the tuned settings for them and D
+    (where shipped), and D itself (the instrument's and the ML filter's motion model).
+
+    Raises:
+        ValueError: naming a bad loop delay or estimator.
+    """
+    m = loop_delay_scans(clock_mode, layout, loop_delay)
+    est = resolve_estimator(clock_mode, estimator)
+    files = [params_file({"instrument": {"loop_delay_scans": m},
+                          "tracker": {"loop_delay_scans": m, "estimator": est}})]
+    d = 1.0 if diffusion_um2_per_s is None else float(diffusion_um2_per_s)
+    tuned = tuned_params_file(est, m, d, directory)
+    if tuned is not None:
+        files.append(tuned)
+    if diffusion_um2_per_s is not None or tuned is not None:
+        files.append(params_file({"instrument": {"diffusion_um2_per_s": d},
+                                  "tracker": {"ml_diffusion_um2_per_s": d}}))
+    return files
 
 
 def processes(layout: str = DEFAULT_LAYOUT, sim_hardware: bool = True) -> list[ProcessSpec]:

@@ -1,7 +1,8 @@
 """ros2 launch dh_tracker_bringup tracker.launch.py [clock_mode:=realtime] [use_sim_hardware:=false]
                                                     [layout:=sim_hardware] [params_file:=FILE]
                                                     [realtime_priority:=80]
-                                                    [loop_delay_scans:=1]
+                                                    [loop_delay_scans:=1] [estimator:=ml]
+                                                    [diffusion_um2_per_s:=5]
 
 Starts the nodes of dh_tracker_bringup.graph_description.GRAPH with the installed params
 files, one process per node or grouped in containers as the layout says
@@ -18,7 +19,8 @@ realtime_priority is the SCHED_FIFO priority of the loop's processes (auto: 80 i
 time, 0 in lockstep; 0: normal scheduling; one warning and normal scheduling where the
 system does not permit it). loop_delay_scans is the loop's declared delay m (the command
 answering scan k acts on scan k + 1 + m; auto: the layout's measured delay in real time,
-0 in lockstep), as ``graph --loop-delay-scans``.
+0 in lockstep), as ``graph --loop-delay-scans``; estimator and diffusion_um2_per_s as
+``graph --estimator`` and ``--diffusion-um2-per-s`` (the same params files).
 """
 
 from launch import LaunchDescription
@@ -32,12 +34,11 @@ from dh_tracker_bringup.graph_description import (
     DEFAULT_LAYOUT,
     LAYOUTS,
     check_graph_params,
-    loop_delay_file,
-    loop_delay_scans,
     params_files,
     process_env,
     processes,
     realtime_priority,
+    selection_files,
 )
 
 
@@ -53,8 +54,11 @@ def _nodes(context):
     sim = LaunchConfiguration("use_sim_hardware").perform(context).lower() in ("true", "1")
     extra = LaunchConfiguration("params_file").perform(context)
     layout = LaunchConfiguration("layout").perform(context)
-    delay = loop_delay_scans(mode, layout, LaunchConfiguration("loop_delay_scans").perform(context))
-    files = params_files(mode) + [loop_delay_file(delay)] + ([extra] if extra else [])
+    d = LaunchConfiguration("diffusion_um2_per_s").perform(context).strip()
+    files = params_files(mode) + selection_files(
+        mode, layout, loop_delay=LaunchConfiguration("loop_delay_scans").perform(context),
+        estimator=LaunchConfiguration("estimator").perform(context),
+        diffusion_um2_per_s=float(d) if d else None) + ([extra] if extra else [])
     procs = processes(layout, sim_hardware=sim)
     problem = check_graph_params(files, [n for p in procs for n in p.nodes])
     if problem:
@@ -90,6 +94,12 @@ def generate_launch_description():
         DeclareLaunchArgument("loop_delay_scans", default_value="auto",
                               description="the loop's declared delay m, scans (auto: the "
                                           "layout's measured delay in realtime, 0 in lockstep)"),
+        DeclareLaunchArgument("estimator", default_value="auto",
+                              description="halves (the paper's), ml, or auto (ml in realtime, "
+                                          "halves in lockstep); tuned settings where shipped"),
+        DeclareLaunchArgument("diffusion_um2_per_s", default_value="",
+                              description="D, um^2/s (empty: the params files'); picks the "
+                                          "tuned settings of the nearest shipped D"),
         DeclareLaunchArgument("params_file", default_value="",
                               description="extra params file loaded after the defaults"),
         OpaqueFunction(function=_nodes),
