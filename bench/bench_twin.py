@@ -114,12 +114,10 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps(s), flush=True)
     out = Path(args.out or ROOT / "build/bench" / time.strftime("twin_%Y%m%dT%H%M%SZ.json",
                                                                time.gmtime()))
-    if True:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps({"summary": summary, "rows": rows,
-                                              "argv": sys.argv, "cpus": os.cpu_count()},
-                                             indent=1))
-        print(f"results: {out}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"summary": summary, "rows": rows, "argv": sys.argv,
+                               "cpus": os.cpu_count()}, indent=1))
+    print(f"results: {out}")
     return 0
 
 
