@@ -235,3 +235,19 @@ def test_the_launch_file_checks_the_params_files(launch_stubs, tmp_path):
     wrong.write_text("tracker: [\n")
     with pytest.raises(RuntimeError, match=f"invalid params file: {wrong}:2"):
         _launch({"params_file": str(wrong)})
+
+
+def test_tuned_settings_files_are_valid_params_files_for_the_graph(tmp_path):
+    """evaluate's results become params files every graph node accepts, one per (estimator,
+    D); the shipped ones too."""
+    from dh_tracker_bringup.graph_description import GRAPH, check_graph_params
+    from dh_tracker_tuning.evaluation.tuned_configs import main as write_tuned
+
+    results = CONFIG.parent / "docs/reproduction/medium/results.json"
+    assert write_tuned([str(results), str(tmp_path)]) == 0
+    files = sorted(tmp_path.glob("*.yaml")) + sorted((CONFIG / "tuned").glob("*.yaml"))
+    assert len(files) >= 20
+    for f in files:
+        assert check_graph_params(params_files("realtime", str(CONFIG)) + [str(f)], GRAPH) \
+            is None, f
+    assert write_tuned([str(tmp_path / "missing.json"), str(tmp_path)]) == 2

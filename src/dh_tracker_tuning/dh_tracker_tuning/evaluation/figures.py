@@ -273,3 +273,60 @@ def fig4(config: Any, batch: Any, path: str | Path, title: str = "") -> Path:
 
 
 
+
+
+def fig_delay(results: Sequence[tuple[int, Sequence[dict[str, Any]]]], path: str | Path,
+              title: str = "") -> Path:
+    """Mean T (95 % CI) against D for each estimator and loop delay m: ``results`` holds
+    (m, rows of its results.json) pairs; solid lines m = 0, dashed lines m > 0."""
+    plt = _plt()
+    fig, a = plt.subplots(figsize=(7, 4.5))
+    styles = ("o-", "s--", "^:", "d-.")
+    for i, (m, rows) in enumerate(results):
+        for est in ("halves", "ml"):
+            rs = _rows(rows, est)
+            if not rs:
+                continue
+            d = np.array([r["D"] for r in rs])
+            mean = np.array([r["mean_T_s"] for r in rs])
+            lo = np.array([r["mean_T_low_s"] for r in rs])
+            hi = np.array([r["mean_T_high_s"] for r in rs])
+            a.errorbar(d, mean, yerr=[mean - lo, hi - mean], fmt=styles[i % len(styles)],
+                       capsize=3, color=_COLOR[est], label=f"{_LABEL[est]}, m = {m}")
+    a.set_yscale("log")
+    a.set_xlabel("D [µm²/s]")
+    a.set_ylabel("mean tracking time [s]")
+    a.legend(fontsize=8)
+    a.set_title(title or "Mean tracking time against D, loop delay m = 0 and 1")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m dh_tracker_tuning.evaluation.figures OUT.png m0/results.json m1/...``:
+    the delay figure from evaluate's results (each file's loop delay from its options)."""
+    import argparse
+    import json
+    import sys
+
+    parser = argparse.ArgumentParser(description="mean T against D per loop delay")
+    parser.add_argument("out", help="PNG to write")
+    parser.add_argument("results", nargs="+", help="results.json files of evaluate")
+    parser.add_argument("--title", default="")
+    args = parser.parse_args(argv)
+    pairs = []
+    for f in args.results:
+        try:
+            data = json.loads(Path(f).read_text())
+            pairs.append((int(data["options"].get("delay_scans", 0)), data["results"]))
+        except (OSError, ValueError, KeyError, TypeError) as error:
+            print(f"figures: {f}: not an evaluate results.json ({error})", file=sys.stderr)
+            return 2
+    print(fig_delay(pairs, args.out, args.title))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
