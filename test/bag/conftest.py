@@ -4,8 +4,6 @@ the graph harness of test/graph."""
 from __future__ import annotations
 
 import importlib.util
-import itertools
-import os
 
 import pytest
 from bag_helpers import BAG_BIN, ROOT
@@ -28,8 +26,8 @@ def _harness():
                                                       ROOT / "test/graph/conftest.py")
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
-        # Domains after the graph tests' own (same DH_TEST_DOMAIN_BASE).
-        module._domains = itertools.count(int(os.environ.get("DH_TEST_DOMAIN_BASE", "60")) + 50)
+        # Domains apart from the graph tests' own (the other half of this process's span).
+        module._domains = module.domain_ids(half=1)
         _HARNESS["module"] = module
     return _HARNESS["module"]
 

@@ -20,7 +20,26 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 ROOT = Path(__file__).resolve().parents[2]
 INSTALL = ROOT / "install"
 GRAPH_YAML = ROOT / "config" / "graph.yaml"
-_domains = itertools.count(int(os.environ.get("DH_TEST_DOMAIN_BASE", "60")))
+
+
+def domain_ids(half: int = 0):
+    """ROS domains for this test process: ``DH_TEST_DOMAIN_SPAN`` (default 20) of them from
+    ``DH_TEST_DOMAIN_BASE`` (default 60), the next span per pytest-xdist worker (gw0, gw1,
+    ...), so that parallel workers never share a domain. The graph harness cycles through
+    the lower half, the bag tests' copy of it (``half=1``) through the upper half; a domain
+    is taken again only after the graphs of the whole half have been closed."""
+    base = int(os.environ.get("DH_TEST_DOMAIN_BASE", "60"))
+    span = int(os.environ.get("DH_TEST_DOMAIN_SPAN", "20"))
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    first = base + span * int(worker.removeprefix("gw") or 0) + half * (span // 2)
+    if first < 0 or first + span // 2 - 1 > 232:
+        raise RuntimeError(f"test domains {first}..{first + span // 2 - 1} are outside 0..232 "
+                           f"(DH_TEST_DOMAIN_BASE = {base}, DH_TEST_DOMAIN_SPAN = {span}, "
+                           f"worker {worker})")
+    return itertools.cycle(range(first, first + span // 2))
+
+
+_domains = domain_ids()
 
 EXECUTABLES = {
     "instrument": INSTALL / "dh_tracker_sim/lib/dh_tracker_sim/instrument",
@@ -34,7 +53,7 @@ class Graph:
     """Starts nodes as processes in one ROS domain and collects messages in-process."""
 
     def __init__(self, tmp_path: Path) -> None:
-        self.domain = next(_domains) % 100
+        self.domain = next(_domains)
         self.tmp = tmp_path
         self.env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain),
                         ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
