@@ -13,8 +13,10 @@ Extrapolated (``paper_*``): tuning = 150 x (early + late) / 2 + 200 refinement e
 late / 64 + validation (one attempt; each restart adds as much again), evaluation = 500 x
 per trajectory; D values between the measured ones are interpolated linearly.
 
-    python bench/bench_evaluate.py --params-file evaluation/results.json \
-        --out bench/results/evaluate.json
+    python bench/bench_evaluate.py --params-file evaluation/results.json [--out FILE]
+
+Results go to ``--out`` (default: a new build/bench/evaluate_<time>.json; the committed
+figures are bench/results/evaluate.json).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from benchlib import PAPER_OPTIMUM, ROOT, load, use_source_tree
+from benchlib import PAPER_OPTIMUM, ROOT, load, out_path, parser, use_source_tree
 
 use_source_tree()
 
@@ -36,8 +38,6 @@ from dh_tracker_tuning.core import EpisodeConfig  # noqa: E402
 from dh_tracker_tuning.core.algorithm1 import TuneConfig, tune  # noqa: E402
 from dh_tracker_tuning.core.evaluator import evaluate_batch  # noqa: E402
 from dh_tracker_tuning.core.recorded import RecordedEpisodes  # noqa: E402
-
-DEFAULT_OUT = "bench/results/evaluate_new.json"
 
 
 def _theta(params_file: str, estimator: str, d: float) -> np.ndarray:
@@ -88,8 +88,7 @@ def measure(estimator: str, d: float, args: argparse.Namespace) -> dict:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = parser(__doc__.split("\n\n")[0], "evaluate")
     p.add_argument("--diffusions", default="1,4,7,10", help="D values measured, um^2/s")
     p.add_argument("--estimators", default="halves,ml", help="estimators measured")
     p.add_argument("--iterations", type=int, default=2, help="PSO iterations timed")
@@ -97,8 +96,8 @@ def main() -> None:
     p.add_argument("--params-file", default="", help="results.json with tuned Theta per D "
                    "(default: the paper's D = 1 optimum everywhere)")
     p.add_argument("--threads", type=int, default=1, help="numba threads")
-    p.add_argument("--out", default=DEFAULT_OUT, help="JSON results")
     args = p.parse_args()
+    args.out = out_path(args, "evaluate")
     import numba
     numba.set_num_threads(args.threads)
     print("bench_evaluate: " + ", ".join(f"{k}={v}" for k, v in vars(args).items()))

@@ -30,7 +30,7 @@ extra subscriber loads the machine. The bench's own node only listens to episode
 (to read each process's CPU time from /proc/<pid>/stat at the start and the end of the
 episode). Per-callback times of every node are kept in the results too.
 
-Results go to ``--out`` (default: a new time-stamped file under bench/results/; an existing
+Results go to ``--out`` (default: a new build/bench/graph_<UTC time>.json; an existing
 file is never overwritten), with /proc/loadavg before and after each run: the machine may
 be shared. Runs in its own ROS domain (DH_BENCH_DOMAIN) on
 loopback.
@@ -49,7 +49,7 @@ from pathlib import Path
 
 import rclpy
 import yaml
-from benchlib import ROOT, cpu_seconds
+from benchlib import ROOT, cpu_seconds, default_out
 
 from dh_tracker_bringup.graph import process_command, stop_processes
 from dh_tracker_bringup.graph_description import LAYOUTS, process_env, processes
@@ -324,9 +324,9 @@ def main() -> int:
                              "variant per priority (0: normal scheduling)")
     parser.add_argument("--seed", type=int, default=0, help="episode seed")
     parser.add_argument("--diffusion-um2-per-s", type=float, default=1.0, help="D, um^2/s")
-    parser.add_argument("--out", default=str(ROOT / "bench/results" / time.strftime(
-        "graph_%Y%m%dT%H%M%SZ.json", time.gmtime())),
-                        help="results file (JSON); an existing file is never overwritten")
+    parser.add_argument("--out", default=str(default_out("graph")),
+                        help="results file (JSON), a new one under build/bench/ unless "
+                             "named; an existing file is never overwritten")
     parser.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     parser.add_argument("--replay", type=Path, metavar="PROFILE_DIR",
                         help="only print the last 50 ms before the loss from a run made "

@@ -1,21 +1,20 @@
 """Per-scan cost of the ML estimator-controller: the node's path (core.ml_tracker.SingleScanMl,
 numpy per scan) and the fused evaluator's kernel, beside the paper's estimator.
 
-    python bench/bench_ml_scan.py --out bench/results/ml_scan.json
+    python bench/bench_ml_scan.py [--out FILE]   (default: a new build/bench/ml_scan_<time>.json;
+                                                 the committed figures: bench/results/ml_scan.json)
 
-Target (issue 11): <= 100 us per scan in the node at 2 kHz.
+Target: <= 100 us per scan in the node at 2 kHz.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import time
-from pathlib import Path
 
 import numpy as np
-from benchlib import load, use_source_tree
+from benchlib import load, out_path, parser, use_source_tree
 
 use_source_tree()
 
@@ -24,8 +23,6 @@ from dh_tracker_control.core.tracker import SingleScanEstimator  # noqa: E402
 from dh_tracker_sim.core.config import MotionConfig  # noqa: E402
 from dh_tracker_tuning.core import EpisodeConfig  # noqa: E402
 from dh_tracker_tuning.core.evaluator import config_to_theta, evaluate_batch  # noqa: E402
-
-DEFAULT_OUT = "bench/results/ml_scan_new.json"
 
 
 def node_cost_us(n: int, scans: int, iterations: int) -> dict[str, float]:
@@ -68,13 +65,11 @@ def kernel_cost_us(n: int) -> dict[str, float]:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--out", default=DEFAULT_OUT, help="JSON results (never a committed file "
-                   "unless named)")
+    p = parser(__doc__.split("\n\n")[0], "ml_scan")
     p.add_argument("--scans", type=int, default=5000, help="scans timed per case")
     p.add_argument("--iterations", type=int, default=3, help="Fisher-scoring steps per scan")
     args = p.parse_args()
+    args.out = out_path(args, "ml_scan")
     print(f"bench_ml_scan: out={args.out} scans={args.scans} iterations={args.iterations}")
     before = load()
     res = {"load_before": before, "iterations": args.iterations, "cases": {}}
@@ -87,8 +82,7 @@ def main() -> None:
               f"fused kernel ml {kern['ml']:.2f} us, halves {kern['halves']:.2f} us per scan")
     res["load_after"] = load()
     print(f"load before {before}, after {res['load_after']}")
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(res, indent=1))
+    args.out.write_text(json.dumps(res, indent=1))
     print(f"wrote {args.out}")
 
 

@@ -1,7 +1,6 @@
-"""The benchmarks (yours: bench_scan_costs, bench_recorder, bench_evaluator, bench_pso) have
-an argument parser: ``--help`` prints the defaults and runs nothing, and results go where
-``--out`` says or to a fresh file under build/bench/, never over the committed
-bench/results/ unless that file is named."""
+"""Every benchmark (bench/bench_*.py) has an argument parser: ``--help`` prints the defaults
+and runs nothing, and results go where ``--out`` says or to a fresh file under build/bench/,
+never over the committed bench/results/ unless that file is named."""
 
 from __future__ import annotations
 
@@ -13,16 +12,18 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 BENCH = ROOT / "bench"
-OWNED = ("bench_scan_costs", "bench_recorder", "bench_evaluator", "bench_pso")
+BENCHMARKS = tuple(sorted(p.stem for p in BENCH.glob("bench_*.py")))
+#: the benchmarks that import rclpy
+NEED_ROS = ("bench_graph", "bench_recorder", "bench_scan_costs")
 
 
 def _results_state() -> dict[str, float]:
     return {p.name: p.stat().st_mtime_ns for p in (BENCH / "results").iterdir()}
 
 
-@pytest.mark.parametrize("name", OWNED)
+@pytest.mark.parametrize("name", BENCHMARKS)
 def test_help_shows_defaults_and_runs_nothing(name):
-    if name in ("bench_scan_costs", "bench_recorder"):
+    if name in NEED_ROS:
         pytest.importorskip("rclpy", reason="this benchmark imports rclpy (run via make test)")
     before = _results_state()
     out = subprocess.run([sys.executable, str(BENCH / f"{name}.py"), "--help"], cwd=ROOT,
