@@ -2,7 +2,8 @@
 #
 #   make venv    .venv with ROS 2 + Python deps (requirements-ros.txt)
 #   make build   colcon build of every package under src/ (skipped if unchanged)
-#   make test    build, then pytest and ruff
+#   make test    build, then ruff and every test (the real-time ones last, on their own)
+#   make test-core  the core and layout tests only (no build, no DDS; the edit loop)
 #   make run     build, then one closed-loop episode
 #   make tune-demo  build, then episode bags -> PSO tuning -> the graph with the tuned params
 #   make clean   remove build/ install/ log/ (keeps .venv)
@@ -28,7 +29,7 @@ SRC_FILES := $(shell find src -type f \
 	-not -path '*.egg-info/*' -not -name '*.pyc' -not -name '*~' \
 	-not -name '.*.swp' 2>/dev/null | LC_ALL=C sort)
 
-.PHONY: venv build test run run-reference tune-demo clean distclean FORCE
+.PHONY: venv build test test-core run run-reference tune-demo clean distclean FORCE
 
 venv: $(VENV_STAMP)
 
@@ -57,8 +58,19 @@ $(BUILD_STAMP): $(VENV_STAMP) $(SRC_FILES) $(SRC_LIST) env.sh
 	  --cmake-args -DBUILD_TESTING=OFF -DPython3_EXECUTABLE="$$VIRTUAL_ENV/bin/python"
 	@touch $@
 
+# Every test but the real-time ones on TEST_WORKERS pytest-xdist workers (each worker its
+# own range of ROS domains, test/conftest.py; tests in one xdist_group share a worker),
+# then the real-time ones alone, so that nothing else runs beside them.
+TEST_WORKERS ?= 2
+PYTEST := python -m pytest -q
 test: build
-	. ./env.sh && ruff check $(RUFF_EXCLUDE) . && python -m pytest -q test
+	. ./env.sh && ruff check $(RUFF_EXCLUDE) . \
+	  && $(PYTEST) -n $(TEST_WORKERS) --dist loadgroup -m "not realtime" test \
+	  && $(PYTEST) -m realtime test
+
+# No DDS, no colcon build: the numerics and the package layout, for the edit loop.
+test-core: venv
+	. ./env.sh && $(PYTEST) test/core test/layout
 
 # The graph in lockstep: a 10 s episode at D = 1 um^2/s, then its summary.
 run: build

@@ -11,6 +11,7 @@ from dh_tracker_sim.core.instrument import expected_scan_counts, measure_scan
 from dh_tracker_sim.core.metrics import MetricsAccumulator, first_passage_time_s
 from dh_tracker_sim.core.physics import brownian_trajectory_nm, scan_angles_rad
 from dh_tracker_tuning.core import EpisodeConfig, run_episodes
+from dh_tracker_tuning.core.evaluator import config_to_theta, evaluate_batch
 
 PSF, SCAN = PsfConfig(), ScanConfig()
 
@@ -93,11 +94,21 @@ def test_first_passage_time_formula_and_monte_carlo():
     # Brownian particles from the centre of a sphere: mean exit time R^2/(6D).
     radius, d, period = 300.0, 1.0, 2e-6
     tau = first_passage_time_s(radius, d)
-    steps = int(6 * tau / period)
-    traj = brownian_trajectory_nm(np.arange(1000), steps, d, period)
-    outside = np.linalg.norm(traj, axis=-1) > radius
-    assert outside.any(axis=1).all()
-    exit_s = outside.argmax(axis=1) * period
+    # 1000 particles, followed for up to 6 tau in blocks of tau / 4 (the Markov property: each
+    # block starts where the last ended, with draws of its own seeds), only while inside.
+    n, block = 1000, int(tau / period) // 4
+    where, exit_step, inside = np.zeros((n, 3)), np.zeros(n, dtype=int), np.arange(n)
+    for b in range(24):
+        traj = brownian_trajectory_nm(b * n + inside, block + 1, d, period, where[inside])
+        out = np.linalg.norm(traj[:, 1:], axis=-1) > radius
+        left = out.any(axis=1)
+        exit_step[inside[left]] = b * block + 1 + out[left].argmax(axis=1)
+        where[inside] = traj[:, -1]
+        inside = inside[~left]
+        if inside.size == 0:
+            break
+    assert inside.size == 0
+    exit_s = exit_step * period
     se = exit_s.std() / np.sqrt(exit_s.size)
     # Discrete monitoring overshoots by about 0.58 step lengths (Siegmund's correction).
     bias = 2 * 0.5826 * np.sqrt(2 * d * 1e6 * period) * radius / (6 * d * 1e6)
@@ -139,8 +150,10 @@ def test_replayed_trajectory_gives_the_same_episode():
 
 
 def test_default_reading_tracks_d1_for_30_s():
-    batch = run_episodes(EpisodeConfig(duration_s=30.0), np.arange(4))
-    m = batch.metrics
+    # The batch evaluator's compiled closed loop: the same episodes as run_episodes, bit for
+    # bit (test_kernels.py, test_evaluator.py), in a fraction of the time.
+    config = EpisodeConfig(duration_s=30.0)
+    m = evaluate_batch(config_to_theta(config), config, np.arange(4)).metrics
     np.testing.assert_array_equal(m.tracking_time_s, 30.0)
     assert not m.lost.any()
     # The paper reports E_xy = 76.5 nm and E_xyz = 104 nm for this run.

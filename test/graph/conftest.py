@@ -24,19 +24,22 @@ GRAPH_YAML = ROOT / "config" / "graph.yaml"
 
 def domain_ids(half: int = 0):
     """ROS domains for this test process: ``DH_TEST_DOMAIN_SPAN`` (default 20) of them from
-    ``DH_TEST_DOMAIN_BASE`` (default 60), the next span per pytest-xdist worker (gw0, gw1,
-    ...), so that parallel workers never share a domain. The graph harness cycles through
-    the lower half, the bag tests' copy of it (``half=1``) through the upper half; a domain
-    is taken again only after the graphs of the whole half have been closed."""
+    ``DH_TEST_DOMAIN_BASE`` (default 60), the next span for each pytest-xdist worker (gw0,
+    gw1, ...), so that parallel workers never share a domain. The graph harness cycles
+    through the first (span - 1) // 2 of them, the bag tests' copy of it (``half=1``)
+    through the next as many; the span's last domain is the worker's ROS_DOMAIN_ID
+    (test/conftest.py). A domain is taken again only after the graphs of the whole cycle
+    have been closed."""
     base = int(os.environ.get("DH_TEST_DOMAIN_BASE", "60"))
     span = int(os.environ.get("DH_TEST_DOMAIN_SPAN", "20"))
     worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
-    first = base + span * int(worker.removeprefix("gw") or 0) + half * (span // 2)
-    if first < 0 or first + span // 2 - 1 > 232:
-        raise RuntimeError(f"test domains {first}..{first + span // 2 - 1} are outside 0..232 "
-                           f"(DH_TEST_DOMAIN_BASE = {base}, DH_TEST_DOMAIN_SPAN = {span}, "
-                           f"worker {worker})")
-    return itertools.cycle(range(first, first + span // 2))
+    size = (span - 1) // 2
+    first = base + span * int(worker.removeprefix("gw")) + half * size
+    if size < 1 or first < 0 or first + size - 1 > 232:
+        raise RuntimeError(f"test domains {first}..{first + size - 1} are not a range within "
+                           f"0..232 (DH_TEST_DOMAIN_BASE = {base}, DH_TEST_DOMAIN_SPAN = "
+                           f"{span}, worker {worker})")
+    return itertools.cycle(range(first, first + size))
 
 
 _domains = domain_ids()
@@ -161,11 +164,18 @@ def scan_msg(index, counts, centre_m=(0.0, 0.0, 0.0), radius_m=1.2e-6, angles=No
     return msg
 
 
-@pytest.fixture
-def graph(tmp_path):
+def make_graph(tmp_path: Path) -> Graph:
+    """A :class:`Graph` in the next domain, once the workspace is built (else the test fails).
+    For a run that several tests check, build one in a module- or session-scoped fixture
+    and close it there (test_graph.py: ``lockstep_run``)."""
     missing = [str(p) for p in EXECUTABLES.values() if not p.exists()]
     if missing:
         pytest.fail(f"workspace not built (missing {missing}); run `make build`")
-    g = Graph(tmp_path)
+    return Graph(tmp_path)
+
+
+@pytest.fixture
+def graph(tmp_path):
+    g = make_graph(tmp_path)
     yield g
     g.close()

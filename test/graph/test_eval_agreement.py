@@ -1,4 +1,4 @@
-"""Issue 11, item 6: the node graph in lockstep gives the batch evaluator's T per seed.
+"""The node graph in lockstep gives the batch evaluator's T per seed.
 
 For D in {1, 5, 10} and both estimator-controllers, 20 seeds run as 20 episodes of one
 lockstep graph (all four nodes in one container, the ``single`` layout, the fastest), with
