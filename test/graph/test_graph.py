@@ -8,7 +8,7 @@ import subprocess
 import numpy as np
 import pytest
 import yaml
-from conftest import GRAPH_YAML, INSTALL, scan_msg
+from conftest import GRAPH_YAML, INSTALL, make_graph, scan_msg
 from geometry_msgs.msg import PointStamped
 
 from dh_tracker_bringup.graph_description import LAYOUTS
@@ -60,8 +60,20 @@ def run_lockstep(graph, seed=0, duration_s=DURATION_S, layout="separate", **inst
     centres = np.array([point_to_nm(by_index[k].centre) for k in index])
     return graph.received(topics.EPISODE_RESULT)[0], index, counts, centres
 
-def test_lockstep_graph_tracks_and_equals_the_reference_runner(graph):
-    result, index, counts, centres = run_lockstep(graph, seed=3)
+@pytest.fixture(scope="module")
+def lockstep_run(tmp_path_factory):
+    """One lockstep episode of seed 3 (``DURATION_S``, every node its own process), run once
+    for the tests of this module that check different things of it."""
+    g = make_graph(tmp_path_factory.mktemp("lockstep_seed3"))
+    try:
+        return run_lockstep(g, seed=3)
+    finally:
+        g.close()
+
+
+@pytest.mark.xdist_group("lockstep_run")      # one worker runs the tests of the shared run
+def test_lockstep_graph_tracks_and_equals_the_reference_runner(lockstep_run):
+    result, index, counts, centres = lockstep_run
     assert not result.lost and result.tracking_time == pytest.approx(DURATION_S)
     ref = run_episodes(EpisodeConfig(duration_s=DURATION_S), [3], record=True)
     # Counts are integers drawn from the same counter-based streams: identical. Positions
@@ -89,18 +101,13 @@ def test_container_refuses_unknown_nodes(graph):
     assert "camera" in graph.log("instrument+camera")
 
 
-def test_same_seed_same_episode_in_two_graph_runs(graph, tmp_path):
-    _, index_a, counts_a, centres_a = run_lockstep(graph, seed=11, duration_s=0.5)
-    graph.close()
-    from conftest import Graph
-    second = Graph(tmp_path / "second")
-    (tmp_path / "second").mkdir(exist_ok=True)
-    try:
-        _, index_b, counts_b, centres_b = run_lockstep(second, seed=11, duration_s=0.5)
-    finally:
-        second.close()
+@pytest.mark.xdist_group("lockstep_run")
+def test_same_seed_same_episode_in_two_graph_runs(lockstep_run, graph):
+    """A second graph (new processes, another domain) runs seed 3 again: the same scans."""
+    _, index_a, counts_a, centres_a = lockstep_run
+    _, index_b, counts_b, centres_b = run_lockstep(graph, seed=3)
     common, ia, ib = np.intersect1d(index_a, index_b, return_indices=True)
-    assert common.size >= 900
+    assert common.size >= 0.9 * DURATION_S * 2000
     np.testing.assert_array_equal(counts_a[ia], counts_b[ib])
     np.testing.assert_array_equal(centres_a[ia], centres_b[ib])
 
