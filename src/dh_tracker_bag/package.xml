@@ -14,6 +14,8 @@
   <exec_depend>dh_tracker_common</exec_depend>
   <!-- pip: rosbags, mcap (no rosdep keys on Jazzy) -->
   <exec_depend>python3-yaml</exec_depend>
+  <!-- pip: foxglove-sdk (the live WebSocket server), matplotlib (plot) -->
+  <exec_depend>python3-matplotlib</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -28,6 +28,8 @@ setup(
             f"play = {PACKAGE}.cli:play",
             f"info = {PACKAGE}.cli:info",
             f"recover = {PACKAGE}.cli:recover",
+            f"plot = {PACKAGE}.cli:plot",
+            f"foxglove = {PACKAGE}.foxglove_node:main",
         ],
     },
 )

@@ -9,6 +9,7 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>dh_tracker_msgs</exec_depend>
   <exec_depend>dh_tracker_common</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

@@ -24,6 +24,7 @@ setup(
     entry_points={
         "console_scripts": [
             f"tracker = {PACKAGE}.tracker_node:main",
+            f"tracker_viewer = {PACKAGE}.viewer_node:main",
         ],
     },
 )

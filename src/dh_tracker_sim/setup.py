@@ -24,6 +24,7 @@ setup(
             f"instrument = {PACKAGE}.instrument_node:main",
             f"stage = {PACKAGE}.stage_node:main",
             f"supervisor = {PACKAGE}.supervisor_node:main",
+            f"sim_viewer = {PACKAGE}.viewer_node:main",
         ],
     },
 )

@@ -8,6 +8,7 @@ process with the flags as parameters (anything after ``--ros-args`` is passed on
     record -o copy & play my_bag --wait-for-subscribers 1   # a copy that misses nothing
     info my_bag
     recover my_bag                        # after the recorder was killed
+    plot my_bag -o run.png                # a figure of the bag's (first) episode
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-__all__ = ["info_main", "play_main", "record_main", "recover_main"]
+__all__ = ["info_main", "play_main", "plot_main", "record_main", "recover_main"]
 
 
 def _split_ros_args(argv: list[str] | None) -> tuple[list[str], list[str]]:
@@ -153,6 +154,30 @@ def recover_main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def plot_main(argv: list[str] | None = None) -> int:
+    """``plot``: draw one episode of a bag."""
+    p = argparse.ArgumentParser(prog="plot", description="Draw one tracking episode of a "
+                                "bag: 3D paths of particle and scan centre, x/y/z against "
+                                "time, counts per lobe, lateral and axial error, loop delay "
+                                "and deadline misses. Draws what the bag has and names what "
+                                "it lacks.")
+    p.add_argument("bag", help="bag directory")
+    p.add_argument("-o", "--output", default="run.png", help="PNG file to write")
+    p.add_argument("--episode", type=int, default=None,
+                   help="episode index (default: the bag's first)")
+    a = p.parse_args(argv)
+    from .core import BagError
+    from .core.plot import plot_run
+
+    try:
+        missing = plot_run(a.bag, a.output, a.episode)
+    except (BagError, OSError) as error:
+        print(f"plot: {error}", file=sys.stderr)
+        return 2
+    print(f"wrote {a.output}" + (f" ({missing})" if missing else ""))
+    return 0
+
+
 def _exit(fn):  # console scripts exit with the returned code
     def run() -> None:
         raise SystemExit(fn())
@@ -164,3 +189,4 @@ record = _exit(record_main)
 play = _exit(play_main)
 info = _exit(info_main)
 recover = _exit(recover_main)
+plot = _exit(plot_main)

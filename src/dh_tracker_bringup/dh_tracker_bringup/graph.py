@@ -29,6 +29,7 @@ from dh_tracker_sim.core.report import format_summary
 from .graph_description import (
     CLOCK_MODES,
     DEFAULT_LAYOUT,
+    FOXGLOVE,
     LAYOUTS,
     RECORDER,
     NodeSpec,
@@ -38,6 +39,8 @@ from .graph_description import (
     process_env,
     processes,
     realtime_priority,
+    viewer_processes,
+    viewer_scan_subscribers,
 )
 
 __all__ = ["GraphProcess", "main", "node_command", "process_command", "stop_processes"]
@@ -138,6 +141,15 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--record", metavar="DIR",
                         help="also record every topic into the rosbag2 MCAP bag DIR "
                              "(dh_tracker_bag recorder; the instrument waits for it)")
+    parser.add_argument("--viewer", action="store_true",
+                        help="also start the live view (tracker_viewer, sim_viewer: "
+                             "visualization_msgs/MarkerArray on viewer/*, off the loop)")
+    parser.add_argument("--foxglove", nargs="?", type=int, const=8765, metavar="PORT",
+                        help="serve the live view to Foxglove on ws://127.0.0.1:PORT "
+                             "(default 8765; implies --viewer)")
+    parser.add_argument("--plot", metavar="PNG",
+                        help="at the end, draw the run (from the --record bag, or from a "
+                             "temporary one) into this figure")
     parser.add_argument("--realtime-priority", default="auto", metavar="N",
                         help="SCHED_FIFO priority 1-99 of the loop's processes (instrument, "
                              "stage, tracker), 0: normal scheduling; default auto: "
@@ -161,6 +173,10 @@ def exit_description(code: int) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Run the graph; returns the process exit code."""
     args = _parse(argv)
+    args.viewer = args.viewer or args.foxglove is not None
+    if args.foxglove is not None and not 0 <= args.foxglove <= 65535:
+        print(f"graph: --foxglove {args.foxglove}; expected a port 0-65535", file=sys.stderr)
+        return 2
     try:
         priority = realtime_priority(args.clock_mode, args.realtime_priority)
     except ValueError as error:
@@ -173,6 +189,10 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     specs = [n for p in processes(args.layout, sim_hardware=not args.no_sim_hardware)
              for n in p.nodes] + ([RECORDER] if args.record else [])
+    sim = not args.no_sim_hardware
+    viewers = viewer_processes(sim) if args.viewer else []
+    specs += [n for p in viewers for n in p.nodes] + (
+        [FOXGLOVE] if args.foxglove is not None else [])
     problem = check_graph_params(files, specs)
     if problem:
         print(f"graph: {problem}", file=sys.stderr)
@@ -181,14 +201,24 @@ def main(argv: list[str] | None = None) -> int:
                                     ("episodes", args.episodes), ("seed", args.seed),
                                     ("diffusion_um2_per_s", args.diffusion_um2_per_s))
                   if v is not None}
+    plot_tmp = None
+    if args.plot and not args.record:
+        plot_tmp = tempfile.mkdtemp(prefix="dh_graph_plot_")
+        args.record = os.path.join(plot_tmp, "run")
     if args.record:
         if os.path.exists(args.record):
             print(f"graph: --record {args.record} exists already; a bag is never overwritten",
                   file=sys.stderr)
             return 2
-        # The recorder is a third photon_scan subscriber: the first scan waits for it.
-        instrument["min_scan_subscribers"] = 3
+    if args.record or viewers:
+        # The recorder and the viewers also subscribe photon_scan: the first scan still
+        # waits for the tracker and the supervisor.
+        instrument["min_scan_subscribers"] = (2 + bool(args.record)
+                                              + (viewer_scan_subscribers(sim) if viewers
+                                                 else 0))
     overrides: dict[str, dict[str, object]] = {"instrument": instrument} if instrument else {}
+    if args.foxglove is not None:
+        overrides["foxglove"] = {"port": args.foxglove}
     rec_files = files + [os.path.join(os.path.dirname(files[0]), "recorder.yaml")]
     if args.record:
         # The first scan waits for the recorder's photon_scan subscription, and the
@@ -231,6 +261,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.record:
             graph.start("recorder", node_command(RECORDER, rec_files))
+        for proc in viewers + ([ProcessSpec((FOXGLOVE,))] if args.foxglove is not None
+                               else []):
+            graph.start(proc.name, process_command(proc, files), process_env(proc, priority))
         instrument_proc = None
         for proc in processes(args.layout, sim_hardware=not args.no_sim_hardware):
             # With the loop on SCHED_FIFO the supervisor's niceness would only make it
@@ -271,7 +304,27 @@ def main(argv: list[str] | None = None) -> int:
         d_um2 = r.diffusion_coefficient * 1e12
         print(format_summary(_summary(r), f"graph episode {r.episode_index} (seed {r.seed}, "
                                           f"{r.duration:g} s, D = {d_um2:g} um^2/s)"))
+    if args.plot:
+        code = _plot(args.record, args.plot) or code
+        if plot_tmp:
+            import shutil
+
+            shutil.rmtree(plot_tmp, ignore_errors=True)
     return code
+
+
+def _plot(bag: str, png: str) -> int:
+    """Draw the recorded run; 0, or 1 with one line when the bag cannot be drawn."""
+    from dh_tracker_bag.core import BagError
+    from dh_tracker_bag.core.plot import plot_run
+
+    try:
+        missing = plot_run(bag, png)
+    except (BagError, ValueError) as error:
+        print(f"graph: --plot: {error}", file=sys.stderr)
+        return 1
+    print(f"graph: wrote {png}" + (f" ({missing})" if missing else ""))
+    return 0
 
 
 def _summary(r: object) -> dict[str, float]:

@@ -20,10 +20,27 @@ import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-__all__ = ["CLOCK_MODES", "DEFAULT_LAYOUT", "DEFAULT_REALTIME_PRIORITY", "GRAPH", "LAYOUTS",
-           "RECORDER", "NodeSpec", "ProcessSpec", "check_graph_params", "config_dir",
-           "declared_parameters", "params_files", "process_env", "processes",
-           "realtime_priority"]
+__all__ = [
+    "CLOCK_MODES",
+    "DEFAULT_LAYOUT",
+    "DEFAULT_REALTIME_PRIORITY",
+    "FOXGLOVE",
+    "GRAPH",
+    "LAYOUTS",
+    "RECORDER",
+    "VIEWERS",
+    "NodeSpec",
+    "ProcessSpec",
+    "check_graph_params",
+    "config_dir",
+    "declared_parameters",
+    "params_files",
+    "process_env",
+    "processes",
+    "realtime_priority",
+    "viewer_processes",
+    "viewer_scan_subscribers",
+]
 
 CLOCK_MODES = ("lockstep", "realtime")
 
@@ -87,6 +104,17 @@ def process_env(proc: ProcessSpec, priority: int) -> dict[str, str]:
 
 #: the optional bag recorder (``graph --record DIR``); not part of the launch file's graph
 RECORDER = NodeSpec("dh_tracker_bag", "recorder", "recorder")
+
+#: the optional live view (``graph --viewer``, launch ``viewer:=true``): off the loop, each
+#: in a process of its own at nice 10, so on a busy machine the loop's processes win the
+#: CPU; the tracker side needs no simulator (it also watches a hardware run)
+VIEWERS = (
+    NodeSpec("dh_tracker_control", "tracker_viewer", "tracker_viewer", nice=10, loop=False),
+    NodeSpec("dh_tracker_sim", "sim_viewer", "sim_viewer", hardware=True, nice=10,
+             loop=False),
+)
+#: the optional Foxglove WebSocket server (``graph --foxglove [PORT]``, launch ``foxglove:=``)
+FOXGLOVE = NodeSpec("dh_tracker_bag", "foxglove", "foxglove", nice=10, loop=False)
 
 
 @dataclass(frozen=True)
@@ -161,6 +189,18 @@ def processes(layout: str = DEFAULT_LAYOUT, sim_hardware: bool = True) -> list[P
     return out
 
 
+def viewer_processes(sim_hardware: bool = True) -> list[ProcessSpec]:
+    """The viewers' processes: one per viewer, the ground-truth side only with the
+    simulated hardware."""
+    return [ProcessSpec((n,)) for n in VIEWERS if sim_hardware or not n.hardware]
+
+
+def viewer_scan_subscribers(sim_hardware: bool = True) -> int:
+    """photon_scan subscriptions the viewers add: the instrument's ``min_scan_subscribers``
+    grows by this much, so that it still waits for the tracker and the supervisor."""
+    return len(viewer_processes(sim_hardware))
+
+
 def config_dir() -> str:
     """The installed config folder (share/dh_tracker_bringup/config)."""
     from ament_index_python.packages import get_package_share_directory
@@ -191,7 +231,10 @@ def declared_parameters(spec: NodeSpec) -> set[str]:
               "stage": ("dh_tracker_sim.stage_node", "STAGE_PARAMS"),
               "tracker": ("dh_tracker_control.tracker_node", "TRACKER_PARAMS"),
               "supervisor": ("dh_tracker_sim.supervisor_node", "SUPERVISOR_PARAMS"),
-              "recorder": ("dh_tracker_bag.recorder_node", "RECORDER_PARAMS")}
+              "recorder": ("dh_tracker_bag.recorder_node", "RECORDER_PARAMS"),
+              "tracker_viewer": ("dh_tracker_control.viewer_node", "VIEWER_PARAMS"),
+              "sim_viewer": ("dh_tracker_sim.viewer_node", "SIM_VIEWER_PARAMS"),
+              "foxglove": ("dh_tracker_bag.foxglove_node", "FOXGLOVE_PARAMS")}
     module, table = tables[spec.name]
     names = {p.name for p in getattr(importlib.import_module(module), table)}
     return names | {"use_sim_time", "start_type_description_service"}

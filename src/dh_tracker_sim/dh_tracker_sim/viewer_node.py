@@ -1,0 +1,108 @@
+"""sim_viewer: the ground-truth side of the live view (simulation only).
+
+At ``display_rate_hz`` (default 30 Hz) it takes the newest ``particle/ground_truth`` and
+``photon_scan`` and publishes ``viewer/sim`` (visualization_msgs/MarkerArray: the particle
+and its trail, the error from the scan centre, a text with T and E_xy) and
+``viewer/error`` (particle - scan centre, m); ``episode/event`` starts a new trail and
+``episode/result`` puts the supervisor's T_track and E_xy into the text
+(dh_tracker_common.view). It reads the 2 kHz topics through an unspun tap (best effort,
+keep last) and runs in a process of its own: it never slows the loop down.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from geometry_msgs.msg import PointStamped, Vector3Stamped
+from rclpy.node import Node
+from visualization_msgs.msg import MarkerArray
+
+from dh_tracker_common import topics, view
+from dh_tracker_common.core.view import ViewSettings
+from dh_tracker_common.params import Param, declare, run_node
+from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult, PhotonScan
+
+from .core.view import EpisodeSummary, SimView, TruthSample
+
+__all__ = ["SIM_VIEWER_PARAMS", "SimViewer", "main"]
+
+#: samples of photon_scan and particle/ground_truth the tap keeps (to pair them by stamp)
+PAIR_DEPTH = 4
+
+SIM_VIEWER_PARAMS = (
+    Param("display_rate_hz", 30.0, "marker arrays published per second, Hz",
+          0.1, 1000.0),
+    Param("trail_s", 5.0, "length of the particle trail, s", 0.0, 3600.0),
+    Param("units_per_m", 1e6, "display scale: display units per metre (1e6: 1 um per unit)",
+          1e-3, 1e12),
+    Param("gamma_nm", 500.0, "loss threshold of the running T (as the supervisor's), nm",
+          1e-3, 1e9),
+)
+
+
+def _key(header: Any) -> tuple[int, int]:
+    return header.stamp.sec, header.stamp.nanosec
+
+
+class SimViewer(Node):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("sim_viewer", **kwargs)
+        p = declare(self, SIM_VIEWER_PARAMS)
+        self.settings = ViewSettings(p["display_rate_hz"], p["trail_s"], p["units_per_m"])
+        self.view = SimView(self.settings, gamma_m=p["gamma_nm"] * 1e-9)
+        self.tap = view.Tap(self)
+        self.tap.subscribe(PointStamped, topics.GROUND_TRUTH, depth=PAIR_DEPTH)
+        self.tap.subscribe(PhotonScan, topics.PHOTON_SCAN, depth=PAIR_DEPTH)
+        self.create_subscription(EpisodeEvent, topics.EPISODE_EVENT, self.on_event,
+                                 topics.EVENTS_QOS)
+        self.create_subscription(EpisodeResult, topics.EPISODE_RESULT, self.on_result,
+                                 topics.EVENTS_QOS)
+        self.markers_pub = self.create_publisher(MarkerArray, view.SIM_MARKERS, view.VIEW_QOS)
+        self.error_pub = self.create_publisher(Vector3Stamped, view.ERROR, view.VIEW_QOS)
+        self.truths: dict[tuple[int, int], PointStamped] = {}
+        self.scans: dict[tuple[int, int], PhotonScan] = {}
+        self.create_timer(1.0 / self.settings.display_rate_hz, self.tick)
+
+    def on_event(self, msg: EpisodeEvent) -> None:
+        if msg.event == EpisodeEvent.EVENT_START and msg.episode_index != self.view.episode_index:
+            self.view.start(msg.episode_index, msg.header.stamp.sec
+                            + 1e-9 * msg.header.stamp.nanosec)
+
+    def on_result(self, msg: EpisodeResult) -> None:
+        if msg.episode_index == self.view.episode_index:
+            self.view.finish(EpisodeSummary(msg.episode_index, msg.tracking_time,
+                                            msg.error_xy, msg.lost))
+
+    def tick(self) -> None:
+        for truth in self.tap.take(topics.GROUND_TRUTH):
+            self.truths[_key(truth.header)] = truth
+        for scan in self.tap.take(topics.PHOTON_SCAN):
+            self.scans[_key(scan.header)] = scan
+        if not self.truths:
+            return
+        paired = [k for k in self.truths if k in self.scans]
+        key = max(paired or self.truths)
+        truth, scan = self.truths[key], self.scans.get(key)
+        self.truths = {k: v for k, v in self.truths.items() if k > key}
+        self.scans = {k: v for k, v in self.scans.items() if k > key}
+        p = truth.point
+        sample = TruthSample(
+            stamp_s=key[0] + 1e-9 * key[1], particle_m=(p.x, p.y, p.z),
+            centre_m=None if scan is None else (scan.centre.x, scan.centre.y, scan.centre.z),
+            radius_m=0.0 if scan is None else scan.radius)
+        self.markers_pub.publish(view.marker_array(self.view.update(sample),
+                                                   truth.header.stamp))
+        if sample.error_m is not None:
+            self.error_pub.publish(view.vector3_stamped(truth.header.stamp, sample.error_m))
+
+    def destroy_node(self) -> None:
+        self.tap.destroy()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    run_node(SimViewer, args)
+
+
+if __name__ == "__main__":
+    main()
