@@ -15,7 +15,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
         # The workspace-level config/ is the one source of the params files.
-        (f"share/{PACKAGE}/config", glob("../../config/*.yaml")),
+        (f"share/{PACKAGE}/config", glob("../../config/*.yaml") + glob("../../config/*.json")),
     ],
     install_requires=["setuptools"],
     zip_safe=True,

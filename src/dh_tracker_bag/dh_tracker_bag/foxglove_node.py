@@ -62,10 +62,10 @@ class FoxgloveBridge(Node):
         v = declare(self, FOXGLOVE_PARAMS)
         self._wanted = parse_topic_list(v["topics"])
         self._min_gap_ns = int(1e9 / v["max_rate_hz"]) if v["max_rate_hz"] > 0 else 0
-        self._context = foxglove.Context()
+        self._fg_context = foxglove.Context()
         try:
             self.server = foxglove.start_server(name="dh-tracker", host=v["host"],
-                                                port=int(v["port"]), context=self._context)
+                                                port=int(v["port"]), context=self._fg_context)
         except Exception as error:   # the SDK raises its own error for a port in use
             raise ConfigError(f"foxglove: cannot serve on {v['host']}:{v['port']}: "
                               f"{error}") from None
@@ -102,7 +102,7 @@ class FoxgloveBridge(Node):
             return
         schema = self._fg.Schema(name=msgtype, encoding="ros2msg", data=text.encode())
         channel = self._fg.Channel(topic, schema=schema, message_encoding="cdr",
-                                   context=self._context)
+                                   context=self._fg_context)
         latched = all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
                       for p in pubs)
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100 if latched else 10,

@@ -1,6 +1,7 @@
 """ros2 launch dh_tracker_bringup tracker.launch.py [clock_mode:=realtime] [use_sim_hardware:=false]
                                                     [layout:=sim_hardware] [params_file:=FILE]
                                                     [realtime_priority:=80]
+                                                    [viewer:=true] [foxglove_port:=8765]
 
 Starts the nodes of dh_tracker_bringup.graph_description.GRAPH with the installed params
 files, one process per node or grouped in containers as the layout says
@@ -16,7 +17,16 @@ launch with one line naming the file, line and the closest declared name.
 realtime_priority is the SCHED_FIFO priority of the loop's processes (auto: 80 in real
 time, 0 in lockstep; 0: normal scheduling; one warning and normal scheduling where the
 system does not permit it).
+
+viewer:=true also starts the live view (tracker_viewer, and sim_viewer with the simulated
+hardware: visualization_msgs/MarkerArray on viewer/*, each in its own process at nice 10,
+off the loop); foxglove_port:=PORT also serves it to Foxglove on ws://127.0.0.1:PORT (and
+implies viewer:=true). docs/visualisation.md.
 """
+
+import os
+import tempfile
+
 
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
@@ -27,12 +37,16 @@ from launch_ros.actions import Node
 
 from dh_tracker_bringup.graph_description import (
     DEFAULT_LAYOUT,
+    FOXGLOVE,
     LAYOUTS,
+    ProcessSpec,
     check_graph_params,
     params_files,
     process_env,
     processes,
     realtime_priority,
+    viewer_processes,
+    viewer_scan_subscribers,
 )
 
 
@@ -50,7 +64,8 @@ def _nodes(context):
     layout = LaunchConfiguration("layout").perform(context)
     files = params_files(mode) + ([extra] if extra else [])
     procs = processes(layout, sim_hardware=sim)
-    problem = check_graph_params(files, [n for p in procs for n in p.nodes])
+    files, view_procs = _live_view(context, sim, files)
+    problem = check_graph_params(files, [n for p in procs + view_procs for n in p.nodes])
     if problem:
         raise RuntimeError(problem)
     priority = realtime_priority(mode, LaunchConfiguration("realtime_priority").perform(context))
@@ -66,7 +81,37 @@ def _nodes(context):
         if any(n.name == "instrument" for n in proc.nodes):
             actions.append(RegisterEventHandler(OnProcessExit(target_action=node,
                                                               on_exit=_on_instrument_exit)))
+    for proc in view_procs:
+        actions.append(Node(package=proc.package, executable=proc.executable,
+                            name=proc.remap_node_name, arguments=proc.arguments,
+                            parameters=files, output="screen", prefix=" ".join(proc.prefix),
+                            additional_env=process_env(proc, priority)))
     return actions
+
+
+def _live_view(context, sim, files):
+    """The params files and the processes of the live view (none unless asked for)."""
+    viewer = LaunchConfiguration("viewer").perform(context).lower() in ("true", "1")
+    port = LaunchConfiguration("foxglove_port").perform(context).strip()
+    if not (viewer or port):
+        return files, []
+    overrides = {}
+    if sim:
+        # the viewers also subscribe photon_scan: the instrument still waits for the
+        # tracker and the supervisor
+        overrides["instrument"] = {"min_scan_subscribers": 2 + viewer_scan_subscribers(sim)}
+    if port:
+        if not port.isdigit() or not 0 <= int(port) <= 65535:
+            raise RuntimeError(f"foxglove_port = {port!r}; expected a port 0-65535")
+        overrides["foxglove"] = {"port": int(port)}
+    import yaml
+
+    path = os.path.join(tempfile.mkdtemp(prefix="dh_launch_"), "live_view.yaml")
+    with open(path, "w") as f:
+        yaml.safe_dump({node: {"ros__parameters": params}
+                        for node, params in overrides.items()}, f)
+    procs = viewer_processes(sim) + ([ProcessSpec((FOXGLOVE,))] if port else [])
+    return files + [path], procs
 
 
 def generate_launch_description():
@@ -81,6 +126,11 @@ def generate_launch_description():
         DeclareLaunchArgument("realtime_priority", default_value="auto",
                               description="SCHED_FIFO priority of the loop processes "
                                           "(auto: 80 in realtime, 0 in lockstep; 0: off)"),
+        DeclareLaunchArgument("viewer", default_value="false",
+                              description="also start the live view (viewer/* markers)"),
+        DeclareLaunchArgument("foxglove_port", default_value="",
+                              description="serve the live view to Foxglove on "
+                                          "ws://127.0.0.1:PORT (empty: off)"),
         DeclareLaunchArgument("params_file", default_value="",
                               description="extra params file loaded after the defaults"),
         OpaqueFunction(function=_nodes),

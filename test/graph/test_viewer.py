@@ -1,0 +1,138 @@
+"""The live view on a running graph: `graph --viewer --foxglove PORT --record BAG --plot PNG`.
+
+A WebSocket client (the `websockets` package) speaks the Foxglove protocol to the graph's
+foxglove server: it sees the viewer's channels advertised, subscribes, and receives
+MarkerArray messages (CDR, decoded here) at the display rate. The viewer's topics are in
+the graph (what `ros2 topic list` shows) and in the bag, and the figure is written.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import signal
+import socket
+import struct
+import subprocess
+import time
+
+import pytest
+import yaml
+from conftest import INSTALL
+
+from dh_tracker_bag.core import BagReader
+from dh_tracker_common import view
+
+websockets = pytest.importorskip("websockets")
+
+GRAPH = INSTALL / "dh_tracker_bringup/lib/dh_tracker_bringup/graph"
+RATE_HZ = 20.0
+WINDOW_S = 3.0
+#: allowed delivery lag of a message (viewer -> bridge -> client, nice-10 processes on a
+#: loaded machine): messages published up to this long before a window may land in it
+LAG_S = 1.0
+MARKER_TOPICS = ("/" + view.TRACKER_MARKERS, "/" + view.SIM_MARKERS)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+async def watch(port: int, deadline_s: float) -> dict:
+    """Connect (retrying while the server starts), wait for the marker channels, subscribe,
+    count the messages of each over WINDOW_S; returns what was seen."""
+    end = time.monotonic() + deadline_s
+    while True:
+        try:
+            ws = await websockets.connect(f"ws://127.0.0.1:{port}",
+                                          subprotocols=["foxglove.sdk.v1"])
+            break
+        except OSError:
+            if time.monotonic() > end:
+                raise
+            await asyncio.sleep(0.2)
+    seen: dict = {"channels": {}, "times": {}, "payloads": {}, "server": None}
+    async with ws:
+        subscribed: dict[int, str] = {}
+        window_end = None
+        while time.monotonic() < end and (window_end is None or time.monotonic() < window_end):
+            try:
+                frame = await asyncio.wait_for(ws.recv(), 1.0)
+            except TimeoutError:
+                continue
+            if isinstance(frame, str):
+                op = json.loads(frame)
+                if op["op"] == "serverInfo":
+                    seen["server"] = op
+                elif op["op"] == "advertise":
+                    for ch in op["channels"]:
+                        seen["channels"][ch["topic"]] = ch
+                    if all(t in seen["channels"] for t in MARKER_TOPICS) and not subscribed:
+                        subs = [{"id": i, "channelId": seen["channels"][t]["id"]}
+                                for i, t in enumerate(MARKER_TOPICS)]
+                        subscribed = {i: t for i, t in enumerate(MARKER_TOPICS)}
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                continue
+            assert frame[0] == 1                       # opcode: message data
+            sub_id, log_time_ns = struct.unpack_from("<IQ", frame, 1)
+            topic = subscribed[sub_id]
+            if window_end is None:      # listen a little longer than the counted window
+                window_end = time.monotonic() + WINDOW_S + 2 * LAG_S
+            seen["times"].setdefault(topic, []).append(log_time_ns * 1e-9)
+            seen["payloads"][topic] = bytes(frame[13:])
+    return seen
+
+
+def test_live_view_over_foxglove_in_the_graph_and_in_the_bag(graph, tmp_path):
+    from rclpy.serialization import deserialize_message
+    from visualization_msgs.msg import MarkerArray
+
+    port, bag, png = free_port(), tmp_path / "run", tmp_path / "run.png"
+    rates = tmp_path / "rates.yaml"
+    rates.write_text(yaml.safe_dump({n: {"ros__parameters": {"display_rate_hz": RATE_HZ}}
+                                     for n in ("tracker_viewer", "sim_viewer")}))
+    log = open(tmp_path / "graph.log", "w")
+    proc = subprocess.Popen([str(GRAPH), "--duration-s", "8", "--viewer", "--foxglove",
+                             str(port), "--record", str(bag), "--plot", str(png),
+                             "--params-file", str(rates), "--timeout-s", "150"],
+                            env=graph.env, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        seen = asyncio.run(watch(port, deadline_s=90))
+        listed = {name for name, _ in graph.node.get_topic_names_and_types()}
+        proc.wait(160)
+    finally:
+        if proc.poll() is None:          # SIGINT: the graph stops its nodes, then exits
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+    out = (tmp_path / "graph.log").read_text()
+    assert proc.returncode == 0, out[-3000:]
+    assert seen["server"] is not None
+    for topic in MARKER_TOPICS:
+        ch = seen["channels"][topic]
+        assert (ch["encoding"], ch["schemaEncoding"]) == ("cdr", "ros2msg")
+        assert ch["schemaName"] == "visualization_msgs/msg/MarkerArray"
+        # messages the bridge logged in WINDOW_S from the first: the timer publishes at most
+        # RATE_HZ, and up to LAG_S of earlier ticks may arrive late into the window; a
+        # nice-10 process on a loaded 2-core machine may lose ticks: a quarter is required
+        times = seen["times"].get(topic, [])
+        assert times, (topic, out[-2000:])
+        n = sum(1 for t in times if t < times[0] + WINDOW_S)
+        assert RATE_HZ * WINDOW_S / 4 <= n <= RATE_HZ * (WINDOW_S + LAG_S) + 1, (topic, n)
+        markers = deserialize_message(seen["payloads"][topic], MarkerArray).markers
+        assert all(m.header.frame_id == view.FRAME_ID for m in markers)
+    names = {m.ns for m in deserialize_message(seen["payloads"][MARKER_TOPICS[0]],
+                                               MarkerArray).markers}
+    assert {"scan_centre", "scan_centre_trail", "scan_points", "tracker_text"} <= names
+    assert {"/" + t for t in view.VIEW_TOPICS} - {"/" + view.LOOP} <= listed
+    with BagReader(bag) as reader:
+        counts = {t.topic: t.count for t in reader.topics()}
+        duration_s = reader.duration_ns * 1e-9
+    for topic in MARKER_TOPICS + ("/viewer/error", "/viewer/lobe_counts"):
+        assert 0 < counts[topic] <= RATE_HZ * duration_s + 2, (topic, counts[topic])
+    assert png.stat().st_size > 50_000 and f"wrote {png}" in out
