@@ -27,7 +27,6 @@ implies viewer:=true). docs/visualisation.md.
 import os
 import tempfile
 
-
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
 from launch.event_handlers import OnProcessExit
