@@ -36,6 +36,10 @@ TOPICS = {
 
 Array = NDArray[np.float64]
 
+#: scan stamps below this are on the lockstep clock (it starts at 0; a real-time run's
+#: stamps are wall time, ~1.8e18 ns since 1970): about 3 years
+LOCKSTEP_CLOCK_BELOW_NS = 10**17
+
 
 @dataclass
 class RunData:
@@ -58,7 +62,7 @@ class RunData:
     delay_scans: Array = field(default_factory=lambda: np.zeros(0))
     deadline_missed: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
     slack_s: Array = field(default_factory=lambda: np.zeros(0))
-    lockstep: bool = False                      #: the bag has /clock (lockstep graph)
+    lockstep: bool = False                      #: /clock in the bag, or lockstep stamps
     seed: int | None = None
     diffusion_m2_per_s: float | None = None
     tracking_time_s: float | None = None        #: from /episode/result
@@ -119,7 +123,8 @@ def load_run(path: str | Path, episode: int | None = None) -> RunData:
         scan_index=np.array([int(m.scan_index) for m in ordered], dtype=np.int64),
         centre_m=np.array([[m.centre.x, m.centre.y, m.centre.z] for m in ordered]),
         total_counts=np.array([int(np.sum(m.counts)) for m in ordered], dtype=np.int64),
-        lobe_counts=lobes, lockstep=TOPICS["clock"] in present)
+        lobe_counts=lobes,
+        lockstep=TOPICS["clock"] in present or t0 < LOCKSTEP_CLOCK_BELOW_NS)
     lo, hi = t0, int(stamps[-1])
     index = {int(s): i for i, s in enumerate(stamps)}
 
