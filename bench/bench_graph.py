@@ -52,7 +52,13 @@ import yaml
 from benchlib import ROOT, cpu_seconds
 
 from dh_tracker_bringup.graph import process_command, stop_processes
-from dh_tracker_bringup.graph_description import LAYOUTS, process_env, processes
+from dh_tracker_bringup.graph_description import (
+    LAYOUTS,
+    process_env,
+    processes,
+    viewer_processes,
+    viewer_scan_subscribers,
+)
 from dh_tracker_common import topics
 from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult
 
@@ -112,9 +118,12 @@ def loadavg() -> str:
 
 def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
         py_spy: Path | None, nice: bool = True, priority: int = 0, seed: int = 0,
-        diffusion: float = 1.0, extra_params: dict | None = None) -> dict:
-    """One episode of one variant; returns its numbers."""
-    tag = f"{layout}_{executor}{'' if nice else '_flat'}_{mode}_p{priority}"
+        diffusion: float = 1.0, extra_params: dict | None = None,
+        viewer: bool = False) -> dict:
+    """One episode of one variant (with the live view's processes beside it when
+    ``viewer``); returns its numbers."""
+    tag = (f"{layout}_{executor}{'' if nice else '_flat'}_{mode}_p{priority}"
+           f"{'_viewer' if viewer else ''}")
     profile = tmp / tag
     env = dict(os.environ, ROS_DOMAIN_ID=os.environ.get("DH_BENCH_DOMAIN", "91"),
                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", DH_TRACKER_EXECUTOR=executor,
@@ -128,6 +137,8 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
         "instrument": {"episode_duration_s": duration_s, "seed": seed,
                        "diffusion_um2_per_s": diffusion},
         "supervisor": {"end_episode_on_loss": False}}
+    if viewer:        # the viewers' photon_scan subscriptions: still wait for the others
+        params["instrument"]["min_scan_subscribers"] = 2 + viewer_scan_subscribers()
     for node, values in (extra_params or {}).items():
         params.setdefault(node, {}).update(values)
     override.write_text(yaml.safe_dump({n: {"ros__parameters": v} for n, v in params.items()}))
@@ -137,6 +148,9 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
     rclpy.init(context=context, domain_id=int(env["ROS_DOMAIN_ID"]))
     node = rclpy.create_node("bench_monitor", context=context)
     procs = {p.name: p for p in processes(layout)}
+    loop_names = set(procs)
+    if viewer:
+        procs.update({p.name: p for p in viewer_processes()})
     running: dict[str, subprocess.Popen] = {}
     marks: dict[str, tuple[float, dict[str, float]]] = {}
 
@@ -162,7 +176,8 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
     logs = {n: open(tmp / f"{tag}_{n}.log", "w") for n in procs}
     for name, proc in procs.items():
         running[name] = subprocess.Popen(process_command(proc, files,
-                                                         nice=nice and priority == 0),
+                                                         nice=(nice and priority == 0)
+                                                         or name not in loop_names),
                                          env=dict(env, **process_env(proc, priority)),
                                          stdout=logs[name], stderr=subprocess.STDOUT)
     others = busiest_others({p.pid for p in running.values()} | {os.getpid()})
@@ -196,6 +211,7 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
 
     timings = {f.stem: json.loads(f.read_text()) for f in sorted(profile.glob("*.json"))}
     out: dict = {"layout": layout, "executor": executor, "niceness": nice, "mode": mode,
+                 "viewer": viewer,
                  "realtime_priority": priority, "seed": seed, "diffusion_um2_per_s": diffusion,
                  "simulated_s": duration_s, "processes": list(procs),
                  "loadavg_before": load_before, "loadavg_after": loadavg(),
@@ -218,6 +234,9 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
         if scans:
             out["cpu_us_per_scan"] = sum(cpu1[n] - cpu0[n] for n in cpu1 if n in cpu0) \
                 / scans * 1e6
+            # the graph's own processes only (not the viewers beside it)
+            out["cpu_us_per_scan_graph"] = sum(cpu1[n] - cpu0[n] for n in cpu1
+                                               if n in cpu0 and n in loop_names) / scans * 1e6
     out["scans_published"] = inst.get("scans_published")
     if results:
         r = results[0]
@@ -251,7 +270,8 @@ def summary_line(r: dict) -> str:
     cpu = ", ".join(f"{n} {100 * c:.0f}%" for n, c in r.get("cpu_fraction_per_process",
                                                             {}).items())
     lat = r.get("latency_us", {})
-    variant = f"{r['layout']}:{r['executor']}{'' if r['niceness'] else ':flat'}"
+    variant = (f"{r['layout']}:{r['executor']}{'' if r['niceness'] else ':flat'}"
+               f"{'+viewer' if r.get('viewer') else ''}")
     head = f"{variant:>19s} {r['mode']:<8s}"
     lat_text = (f"latency p50 {lat.get('p50_us', float('nan')):.0f} "
                 f"p99 {lat.get('p99_us', float('nan')):.0f} "
@@ -270,7 +290,9 @@ def summary_line(r: dict) -> str:
             f"{react.get('max_us', float('nan')):.0f} us; "
             f"{r.get('scan_rate_hz') or float('nan'):.1f} scans/s, "
             f"fresh {100 * r.get('fresh_fraction', 0):.1f}%, dropped {r.get('scans_dropped')}; "
-            f"CPU {cpu}, {r.get('cpu_us_per_scan', float('nan')):.0f} us per scan")
+            f"CPU {cpu}, {r.get('cpu_us_per_scan', float('nan')):.0f} us per scan"
+            + (f" ({r.get('cpu_us_per_scan_graph', float('nan')):.0f} without the viewers)"
+               if r.get("viewer") else ""))
 
 
 def replay(profile: Path, gamma_nm: float = 500.0, window_s: float = 0.05,
@@ -322,6 +344,12 @@ def main() -> int:
     parser.add_argument("--priorities", default="80,0",
                         help="SCHED_FIFO priorities of the loop's processes, one run of each "
                              "variant per priority (0: normal scheduling)")
+    parser.add_argument("--viewer", default="off",
+                        help="off, on or off,on: each run without and/or with the live "
+                             "view (tracker_viewer, sim_viewer) beside the graph; off,on "
+                             "alternates them, so both see the same machine load")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="run every variant, priority and viewer setting this often")
     parser.add_argument("--seed", type=int, default=0, help="episode seed")
     parser.add_argument("--diffusion-um2-per-s", type=float, default=1.0, help="D, um^2/s")
     parser.add_argument("--out", default=str(ROOT / "bench/results" / time.strftime(
@@ -337,6 +365,10 @@ def main() -> int:
     if Path(args.out).exists() and not args.force:
         parser.error(f"--out {args.out} exists; name another file or pass --force")
     priorities = [int(p) for p in args.priorities.split(",") if p.strip()]
+    viewers = [v.strip() for v in args.viewer.split(",") if v.strip()]
+    if not viewers or set(viewers) - {"off", "on"} or args.repeat < 1:
+        parser.error(f"--viewer {args.viewer!r} --repeat {args.repeat}; expected off, on or "
+                     "off,on and a repeat count >= 1")
     variants = [tuple(v.split(":")) for v in args.variants.split(",")]
     for v in variants:
         if not 2 <= len(v) <= 3 or v[0] not in LAYOUTS or v[1] not in ("events", "single") \
@@ -361,12 +393,13 @@ def main() -> int:
         for mode, duration in (("lockstep", args.lockstep_s), ("realtime", args.realtime_s)):
             if duration <= 0:
                 continue
-            for (layout, executor, *flat), priority in (
-                    (v, p) for v in variants for p in (priorities if mode == "realtime"
-                                                        else [0])):
+            for _, (layout, executor, *flat), priority, view in (
+                    (i, v, p, w) for i in range(args.repeat) for v in variants
+                    for p in (priorities if mode == "realtime" else [0]) for w in viewers):
                 spy = args.py_spy if mode == "lockstep" else None
                 r = run(layout, executor, mode, duration, Path(tmp), spy, nice=not flat,
-                        priority=priority, seed=args.seed, diffusion=args.diffusion_um2_per_s)
+                        priority=priority, seed=args.seed, diffusion=args.diffusion_um2_per_s,
+                        viewer=view == "on")
                 if mode == "realtime":
                     r["reference"] = reference
                 results["runs"].append(r)

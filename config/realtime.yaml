@@ -34,3 +34,8 @@ supervisor:
     truth_from_seed: true
     # it needs every scan; on a loaded machine it may fall seconds behind the 2 kHz loop
     scan_queue_depth: 20000
+# The live view likewise (graph --viewer): its particle from the seed, so that it does not
+# make the instrument publish the ground truth at 2 kHz.
+sim_viewer:
+  ros__parameters:
+    truth_from_seed: true

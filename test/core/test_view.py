@@ -78,8 +78,9 @@ def test_view_settings_name_a_bad_value():
 def _scan(index, episode=0, centre=(0.0, 0.0, 0.0), counts=None, **kw):
     angles = scan_angles_rad(15)
     counts = np.arange(15) % 4 if counts is None else np.asarray(counts)
-    return ScanView(stamp_s=index * 5e-4, scan_index=index, episode_index=episode,
-                    centre_m=centre, radius_m=1.2e-6, angles_rad=angles, counts=counts, **kw)
+    return ScanView(stamp_s=100.0 + index * 5e-4, scan_index=index, episode_index=episode,
+                    centre_m=centre, radius_m=1.2e-6, angles_rad=angles, counts=counts,
+                    dwell_time_s=5e-4 / 15, **kw)
 
 
 def test_the_tracker_view_draws_the_scan_and_restarts_its_trail_per_episode():
@@ -94,6 +95,7 @@ def test_the_tracker_view_draws_the_scan_and_restarts_its_trail_per_episode():
     radii = np.hypot(points.points[:, 0] - 0.4, points.points[:, 1])
     assert radii == pytest.approx(np.full(15, 1.2))
     assert "no estimate" in by_ns["tracker_text"].text
+    assert by_ns["tracker_text"].text.startswith("t = 0.002 s  scan 4")   # from scan 0
     assert "command" not in by_ns
     markers = view.update(_scan(0, episode=1, lock_state=1, theta_hat_rad=0.5,
                                 command_m=(1e-7, 0.0, 0.0)))
@@ -133,3 +135,36 @@ def test_the_sim_view_runs_t_and_e_xy_until_the_loss_then_shows_the_result():
     assert "T_track = 0.390 s" in text and "E_xy = 41 nm" in text
     view.start(1, start_s=1.0)
     assert len(view.trail) == 0 and math.isnan(view.error_xy_m)
+
+
+def test_the_particle_from_the_seed_is_the_ground_truth_a_graph_records(tmp_path):
+    """truth_from_seed: scan heads read from the recorded CDR bytes and the START event
+    give the ground truth the bag holds, scan by scan."""
+    from dh_tracker_bag.core import BagReader
+    from dh_tracker_sim.core.view import TruthFromSeed, scan_head
+    from dh_tracker_tuning.episode_bags import library_config, write_episode_bag
+
+    write_episode_bag(tmp_path / "bag", seed=11, config=library_config(2.0, 0.05))
+    with BagReader(tmp_path / "bag") as reader:
+        start = next(m for _, m in reader.read(["/episode/event"])["/episode/event"]
+                     if m.event == 0)
+        truth = [m for _, m in reader.read(["/particle/ground_truth"])
+                 ["/particle/ground_truth"]]
+        raws = list(reader.messages(["/photon_scan"]))
+        scans = [reader.decode(m) for m in raws]
+    seeded = TruthFromSeed(rate_hz=2000.0)
+    heads = [scan_head(m.data) for m in raws]
+    assert seeded.position_m(0, 5) is None            # neither START nor scan 0 yet
+    for head in heads:
+        seeded.scan(head)
+    seeded.start(start.episode_index, start.seed, start.diffusion_coefficient, start.duration)
+    for head, scan, t in zip(heads, scans, truth, strict=True):
+        assert (head.scan_index, head.episode_index) == (scan.scan_index, scan.episode_index)
+        assert head.centre_m == (scan.centre.x, scan.centre.y, scan.centre.z)
+        assert head.radius_m == scan.radius
+        assert head.stamp_ns == scan.header.stamp.sec * 10**9 + scan.header.stamp.nanosec
+        p = seeded.position_m(head.episode_index, head.scan_index)
+        assert p == pytest.approx((t.point.x, t.point.y, t.point.z), abs=1e-15)
+    assert seeded.position_m(0, len(heads) + 10) is None
+    with pytest.raises(ValueError, match="not a CDR"):
+        scan_head(b"\x07" * 40)

@@ -320,8 +320,8 @@ def _plot(bag: str, png: str) -> int:
 
     try:
         missing = plot_run(bag, png)
-    except (BagError, ValueError) as error:
-        print(f"graph: --plot: {error}", file=sys.stderr)
+    except (BagError, ValueError, OSError) as error:
+        print(f"graph: --plot {png}: {error}", file=sys.stderr)
         return 1
     print(f"graph: wrote {png}" + (f" ({missing})" if missing else ""))
     return 0

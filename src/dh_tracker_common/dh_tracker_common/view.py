@@ -136,11 +136,14 @@ class Tap:
                                       start_parameter_services=False)
         self._subs: dict[str, Any] = {}
 
-    def subscribe(self, msg_type: Any, topic: str, depth: int = 1) -> None:
+    def subscribe(self, msg_type: Any, topic: str, depth: int = 1, raw: bool = False) -> None:
+        """Keep the newest ``depth`` samples of ``topic`` (``raw``: as CDR bytes, taken
+        without deserializing them)."""
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                          reliability=ReliabilityPolicy.BEST_EFFORT,
                          durability=DurabilityPolicy.VOLATILE)
-        self._subs[topic] = self.node.create_subscription(msg_type, topic, _ignore, qos)
+        self._subs[topic] = self.node.create_subscription(msg_type, topic, _ignore, qos,
+                                                          raw=raw)
 
     def take(self, topic: str) -> list[Any]:
         """Every sample kept for ``topic`` since the last take, oldest first."""

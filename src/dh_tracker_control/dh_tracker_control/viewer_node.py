@@ -96,7 +96,7 @@ class TrackerViewer(Node):
             episode_index=scan.episode_index,
             centre_m=(scan.centre.x, scan.centre.y, scan.centre.z), radius_m=scan.radius,
             angles_rad=np.asarray(scan.angles, dtype=float),
-            counts=np.asarray(scan.counts, dtype=np.int64),
+            counts=np.asarray(scan.counts, dtype=np.int64), dwell_time_s=scan.dwell_time,
             lock_state=None if est is None else est.lock_state,
             theta_hat_rad=None if est is None else est.theta_hat,
             command_m=None if est is None else (est.command.x, est.command.y,

@@ -7,12 +7,18 @@ and its trail, the error from the scan centre, a text with T and E_xy) and
 ``episode/result`` puts the supervisor's T_track and E_xy into the text
 (dh_tracker_common.view). It reads the 2 kHz topics through an unspun tap (best effort,
 keep last) and runs in a process of its own: it never slows the loop down.
+
+With ``truth_from_seed`` (config/realtime.yaml) it does not subscribe to the ground truth
+(in real time the instrument publishes it only for a subscriber): it regenerates the
+particle's path from the episode's START event and scan 0's centre, as the supervisor
+does (core.view.TruthFromSeed), reading the scans' heads from their CDR bytes.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.node import Node
 from visualization_msgs.msg import MarkerArray
@@ -22,12 +28,15 @@ from dh_tracker_common.core.view import ViewSettings
 from dh_tracker_common.params import Param, declare, run_node
 from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult, PhotonScan
 
-from .core.view import EpisodeSummary, SimView, TruthSample
+from .core.view import EpisodeSummary, SimView, TruthFromSeed, TruthSample, scan_head
 
 __all__ = ["SIM_VIEWER_PARAMS", "SimViewer", "main"]
 
 #: samples of photon_scan and particle/ground_truth the tap keeps (to pair them by stamp)
 PAIR_DEPTH = 4
+#: truth_from_seed: raw scans the tap keeps between ticks (2 s: scan 0 must be among them
+#: even when this nice-10 process waits for the CPU on a busy machine)
+SEED_SCAN_DEPTH = 4000
 
 SIM_VIEWER_PARAMS = (
     Param("display_rate_hz", 30.0, "marker arrays published per second, Hz",
@@ -37,6 +46,10 @@ SIM_VIEWER_PARAMS = (
           1e-3, 1e12),
     Param("gamma_nm", 500.0, "loss threshold of the running T (as the supervisor's), nm",
           1e-3, 1e9),
+    Param("truth_from_seed", False, "regenerate the particle's path from the episode's seed "
+          "instead of subscribing to particle/ground_truth (real time)", read_only=True),
+    Param("rate_hz", 2000.0, "scan rate of the instrument (truth_from_seed), Hz", 1.0, 1e5,
+          read_only=True),
 )
 
 
@@ -51,8 +64,12 @@ class SimViewer(Node):
         self.settings = ViewSettings(p["display_rate_hz"], p["trail_s"], p["units_per_m"])
         self.view = SimView(self.settings, gamma_m=p["gamma_nm"] * 1e-9)
         self.tap = view.Tap(self)
-        self.tap.subscribe(PointStamped, topics.GROUND_TRUTH, depth=PAIR_DEPTH)
-        self.tap.subscribe(PhotonScan, topics.PHOTON_SCAN, depth=PAIR_DEPTH)
+        self.seed_truth = TruthFromSeed(p["rate_hz"]) if p["truth_from_seed"] else None
+        if self.seed_truth is None:
+            self.tap.subscribe(PointStamped, topics.GROUND_TRUTH, depth=PAIR_DEPTH)
+            self.tap.subscribe(PhotonScan, topics.PHOTON_SCAN, depth=PAIR_DEPTH)
+        else:
+            self.tap.subscribe(PhotonScan, topics.PHOTON_SCAN, depth=SEED_SCAN_DEPTH, raw=True)
         self.create_subscription(EpisodeEvent, topics.EPISODE_EVENT, self.on_event,
                                  topics.EVENTS_QOS)
         self.create_subscription(EpisodeResult, topics.EPISODE_RESULT, self.on_result,
@@ -64,6 +81,9 @@ class SimViewer(Node):
         self.create_timer(1.0 / self.settings.display_rate_hz, self.tick)
 
     def on_event(self, msg: EpisodeEvent) -> None:
+        if msg.event == EpisodeEvent.EVENT_START and self.seed_truth is not None:
+            self.seed_truth.start(msg.episode_index, msg.seed, msg.diffusion_coefficient,
+                                  msg.duration)
         if msg.event == EpisodeEvent.EVENT_START and msg.episode_index != self.view.episode_index:
             self.view.start(msg.episode_index, msg.header.stamp.sec
                             + 1e-9 * msg.header.stamp.nanosec)
@@ -74,6 +94,9 @@ class SimViewer(Node):
                                             msg.error_xy, msg.lost))
 
     def tick(self) -> None:
+        if self.seed_truth is not None:
+            self.tick_from_seed()
+            return
         for truth in self.tap.take(topics.GROUND_TRUTH):
             self.truths[_key(truth.header)] = truth
         for scan in self.tap.take(topics.PHOTON_SCAN):
@@ -94,6 +117,28 @@ class SimViewer(Node):
                                                    truth.header.stamp))
         if sample.error_m is not None:
             self.error_pub.publish(view.vector3_stamped(truth.header.stamp, sample.error_m))
+
+    def tick_from_seed(self) -> None:
+        assert self.seed_truth is not None
+        newest = None
+        for raw in self.tap.take(topics.PHOTON_SCAN):
+            try:
+                head = scan_head(raw)
+            except ValueError:
+                continue
+            self.seed_truth.scan(head)
+            newest = head
+        if newest is None:
+            return
+        particle = self.seed_truth.position_m(newest.episode_index, newest.scan_index)
+        if particle is None:
+            return
+        stamp = Time(sec=newest.stamp_ns // 1_000_000_000,
+                     nanosec=newest.stamp_ns % 1_000_000_000)
+        sample = TruthSample(stamp_s=newest.stamp_ns * 1e-9, particle_m=particle,
+                             centre_m=newest.centre_m, radius_m=newest.radius_m)
+        self.markers_pub.publish(view.marker_array(self.view.update(sample), stamp))
+        self.error_pub.publish(view.vector3_stamped(stamp, sample.error_m))
 
     def destroy_node(self) -> None:
         self.tap.destroy()

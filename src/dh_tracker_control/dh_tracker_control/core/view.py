@@ -49,6 +49,12 @@ class ScanView:
     lock_state: int | None = None
     theta_hat_rad: float | None = None
     command_m: tuple[float, float, float] | None = None
+    dwell_time_s: float = 0.0
+
+    @property
+    def period_s(self) -> float:
+        """Scan period: n points x dwell time, s."""
+        return len(self.angles_rad) * self.dwell_time_s
 
 
 @dataclass(frozen=True)
@@ -84,6 +90,7 @@ class TrackerView:
         self.trail = Trail(settings.trail_points)
         self._episode: int | None = None
         self._last_index: int | None = None
+        self._t0_s = 0.0
 
     def update(self, scan: ScanView) -> list[Marker]:
         """Append the scan centre to the trail (a new episode clears it) and return every
@@ -91,6 +98,8 @@ class TrackerView:
         if scan.episode_index != self._episode:
             self.trail.clear()
             self._episode = scan.episode_index
+            # the episode's time from its first scan seen here (scan_index scans ago)
+            self._t0_s = scan.stamp_s - scan.scan_index * scan.period_s
         if scan.scan_index != self._last_index:
             self.trail.append(scan.centre_m)
             self._last_index = scan.scan_index
@@ -132,15 +141,15 @@ class TrackerView:
                               position=tuple(np.asarray(scan.command_m) * s)))
         out.append(Marker("tracker_text", 0, "text", TEXT, (0.0, 0.0, 0.5 * r),
                           position=(centre[0], centre[1] - 2.0 * r, centre[2]),
-                          text=self.text(scan)))
+                          text=self.text(scan, scan.stamp_s - self._t0_s)))
         return out
 
     @staticmethod
-    def text(scan: ScanView) -> str:
+    def text(scan: ScanView, t_s: float) -> str:
         state = ("no estimate" if scan.lock_state is None else
                  LOCK_STATES[scan.lock_state] if 0 <= scan.lock_state < len(LOCK_STATES)
                  else f"state {scan.lock_state}")
-        line = (f"t = {scan.stamp_s:.3f} s  scan {scan.scan_index}  {state}  "
+        line = (f"t = {t_s:.3f} s  scan {scan.scan_index}  {state}  "
                 f"{int(np.sum(scan.counts))} counts")
         if scan.theta_hat_rad is not None:
             line += f"  theta = {math.degrees(scan.theta_hat_rad):+.0f} deg"

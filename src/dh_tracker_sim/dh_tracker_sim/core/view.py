@@ -11,13 +11,17 @@ the result's values.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
 
 from dh_tracker_common.core.view import Marker, Trail, ViewSettings
 
-__all__ = ["EpisodeSummary", "SimView", "TruthSample"]
+from .physics import brownian_trajectory_nm
+
+__all__ = ["EpisodeSummary", "ScanHead", "SimView", "TruthFromSeed", "TruthSample",
+           "scan_head"]
 
 PARTICLE = (0.20, 0.80, 1.0, 1.0)       # cyan: the particle and its trail
 ERROR = (1.0, 0.25, 0.25, 0.9)          # red: scan centre -> particle
@@ -136,3 +140,80 @@ class SimView:
         exy = self.error_xy_m
         mean = "" if math.isnan(exy) else f"  E_xy ~ {exy * 1e9:.0f} nm"
         return f"T ~ {self.tracking_time_s:.3f} s ({state}){mean}{now}"
+
+
+@dataclass(frozen=True)
+class ScanHead:
+    """The first fields of a PhotonScan, read from its CDR bytes."""
+
+    stamp_ns: int
+    scan_index: int
+    episode_index: int
+    centre_m: tuple[float, float, float]
+    radius_m: float
+
+
+def scan_head(cdr: bytes) -> ScanHead:
+    """Stamp, scan and episode index, centre and radius of a serialized
+    dh_tracker_msgs/PhotonScan, without decoding its arrays (a few microseconds).
+
+    Layout (CDR, after the 4-byte encapsulation header): int32 sec, uint32 nanosec,
+    string frame_id (uint32 length with its NUL, then the bytes), uint64 scan_index (aligned
+    to 8), uint64 episode_index, float64 centre x, y, z, float64 radius.
+
+    Raises:
+        ValueError: the bytes are too short or not CDR.
+    """
+    if len(cdr) < 16 or cdr[0] != 0 or cdr[1] not in (0, 1):
+        raise ValueError("not a CDR-encoded message")
+    end = "<" if cdr[1] == 1 else ">"
+    body = memoryview(cdr)[4:]
+    sec, nanosec, length = struct.unpack_from(end + "iII", body, 0)
+    at = 12 + length
+    at += (-at) % 8
+    if len(body) < at + 48:
+        raise ValueError(f"PhotonScan too short ({len(cdr)} bytes)")
+    k, episode, x, y, z, r = struct.unpack_from(end + "QQdddd", body, at)
+    return ScanHead(sec * 1_000_000_000 + nanosec, k, episode, (x, y, z), r)
+
+
+class TruthFromSeed:
+    """The particle's true path regenerated from its episode's seed, as the simulated
+    instrument draws it (the supervisor's ``truth_from_seed``): the particle starts at
+    scan 0's centre and follows ``brownian_trajectory_nm(seed, ...)``. Used in real time,
+    where subscribing to particle/ground_truth would make the instrument publish it.
+    """
+
+    def __init__(self, rate_hz: float) -> None:
+        self.rate_hz = float(rate_hz)
+        self._starts: dict[int, tuple[int, float, float]] = {}
+        self._first_centre: dict[int, tuple[float, float, float]] = {}
+        self._paths: dict[int, np.ndarray] = {}
+
+    def start(self, episode_index: int, seed: int, diffusion_m2_per_s: float,
+              duration_s: float) -> None:
+        """An episode's START event (seed, D in m^2/s, planned duration in s)."""
+        self._starts[episode_index] = (int(seed), float(diffusion_m2_per_s), float(duration_s))
+
+    def scan(self, head: ScanHead) -> None:
+        """Note a scan (only scan 0 matters: the start position)."""
+        if head.scan_index == 0:
+            self._first_centre.setdefault(head.episode_index, head.centre_m)
+
+    def position_m(self, episode_index: int, scan_index: int
+                   ) -> tuple[float, float, float] | None:
+        """The particle at a scan, m; None while the episode's start or scan 0 is unknown."""
+        path = self._paths.get(episode_index)
+        if path is None:
+            if episode_index not in self._starts or episode_index not in self._first_centre:
+                return None
+            seed, d, duration = self._starts[episode_index]
+            steps = max(1, int(round(duration * self.rate_hz)))
+            start = np.array(self._first_centre[episode_index]) * 1e9
+            path = brownian_trajectory_nm(seed, steps, d * 1e12, 1.0 / self.rate_hz,
+                                          start_nm=start)
+            self._paths = {episode_index: path}        # one episode at a time
+        if not 0 <= scan_index < len(path):
+            return None
+        x, y, z = path[scan_index] * 1e-9
+        return float(x), float(y), float(z)
