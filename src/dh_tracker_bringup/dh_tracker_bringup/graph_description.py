@@ -20,12 +20,6 @@ import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-<<<<<<< HEAD
-__all__ = ["CLOCK_MODES", "DEFAULT_LAYOUT", "DEFAULT_REALTIME_PRIORITY", "GRAPH", "LAYOUTS",
-           "RECORDER", "NodeSpec", "ProcessSpec", "check_graph_params", "config_dir",
-           "declared_parameters", "loop_delay_file", "loop_delay_scans", "params_files",
-           "process_env", "processes", "realtime_priority"]
-=======
 __all__ = [
     "CLOCK_MODES",
     "DEFAULT_LAYOUT",
@@ -40,6 +34,8 @@ __all__ = [
     "check_graph_params",
     "config_dir",
     "declared_parameters",
+    "loop_delay_file",
+    "loop_delay_scans",
     "params_files",
     "process_env",
     "processes",
@@ -47,7 +43,6 @@ __all__ = [
     "viewer_processes",
     "viewer_scan_subscribers",
 ]
->>>>>>> viewer
 
 CLOCK_MODES = ("lockstep", "realtime")
 
