@@ -52,7 +52,7 @@ from dh_tracker_common.params import (
     run_node,
     validate_changes,
 )
-from dh_tracker_msgs.msg import EpisodeEvent, PhotonScan
+from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult, PhotonScan
 
 from .core.config import MotionConfig, PsfConfig, ScanConfig
 from .core.instrument import SingleScanMeasurer
@@ -99,6 +99,10 @@ INSTRUMENT_PARAMS = (
     Param("lock_on_scans", 50,
           "realtime: round trips of the lock-on scan before the episode's clock starts (the "
           "particle is held meanwhile; they warm up every process of the loop)", 1, 100_000),
+    Param("result_timeout_s", 30.0,
+          "after the last episode, wait at most this long for its episode/result (when a "
+          "node, the supervisor, publishes results) before the process exits, s (0: do "
+          "not wait)", 0.0, 86400.0),
     Param("inject_delay_scans", 0,
           "lockstep: measure scan k+1 at the stage position answering scan k - m (a loop "
           "delay of m extra scans, for testing delay-tolerant control)", 0, 10_000),
@@ -152,6 +156,13 @@ class Instrument(Node):
         self.create_subscription(PointStamped, topics.STAGE_STATE,
                                  timing.wrap("on_state", self._on_state), topics.STATE_QOS)
         self.create_service(Trigger, topics.END_EPISODE_SERVICE, self._on_end_request)
+        # (episode, seed) of the results published so far: the process exits once the last
+        # episode's result is out, so a launch that ends with this process has the result
+        self._reported: set[tuple[int, int]] = set()
+        self.create_subscription(EpisodeResult, topics.EPISODE_RESULT,
+                                 lambda r: self._reported.add((r.episode_index, r.seed)),
+                                 topics.EVENTS_QOS)
+        self._done_ns = 0              # steady time the last episode ended
 
         self._stage_nm = [0.0, 0.0, 0.0]
         self._state_stamp_ns = -1
@@ -272,6 +283,7 @@ class Instrument(Node):
         episodes = int(self._values["episodes"])
         if episodes and self._episode + 1 >= episodes:
             self.done = True
+            self._done_ns = time.monotonic_ns()
             return
         self._start_episode()
         if self._lockstep:
@@ -546,9 +558,30 @@ class Instrument(Node):
             self._scan_pub, self._truth_pub, self._event_pub, self._clock_pub) if p is not None)
 
 
+    def reported(self) -> bool:
+        """True once the last episode's result is out: a result for it (episode and seed)
+        came, or no node publishes episode/result, or result_timeout_s passed since the
+        episode ended (then with one warning). A supervisor that fell behind the loop (real
+        time, a loaded machine) reports seconds after the last scan; a launch that ends
+        with this process would otherwise stop it before it has."""
+        if (self._episode, self._seed) in self._reported:
+            return True
+        if not self.count_publishers(topics.EPISODE_RESULT):
+            return True
+        timeout_s = float(self._values["result_timeout_s"])
+        if (time.monotonic_ns() - self._done_ns) * 1e-9 < timeout_s:
+            return False
+        if timeout_s > 0:
+            self.get_logger().warn(f"no episode/result for episode {self._episode} after "
+                                   f"{timeout_s:g} s; exiting without it", once=True)
+        return True
+
+
 def finished(node: Instrument) -> bool:
-    """Whether an instrument process may exit: episodes done and their messages out."""
-    return node.done and bool(node.shutdown_when_done) and node.drained()
+    """Whether an instrument process may exit: episodes done, their messages out and the
+    last episode's result published."""
+    return node.done and bool(node.shutdown_when_done) and node.drained() \
+        and node.reported()
 
 
 def main(args: list[str] | None = None) -> None:
