@@ -3,6 +3,7 @@
                                                     [realtime_priority:=80]
                                                     [loop_delay_scans:=1] [estimator:=ml]
                                                     [diffusion_um2_per_s:=5]
+                                                    [viewer:=true] [foxglove_port:=8765]
 
 Starts the nodes of dh_tracker_bringup.graph_description.GRAPH with the installed params
 files, one process per node or grouped in containers as the layout says
@@ -21,7 +22,15 @@ system does not permit it). loop_delay_scans is the loop's declared delay m (the
 answering scan k acts on scan k + 1 + m; auto: the layout's measured delay in real time,
 0 in lockstep), as ``graph --loop-delay-scans``; estimator and diffusion_um2_per_s as
 ``graph --estimator`` and ``--diffusion-um2-per-s`` (the same params files).
+
+viewer:=true also starts the live view (tracker_viewer, and sim_viewer with the simulated
+hardware: visualization_msgs/MarkerArray on viewer/*, each in its own process at nice 10,
+off the loop); foxglove_port:=PORT also serves it to Foxglove on ws://127.0.0.1:PORT (and
+implies viewer:=true). docs/visualisation.md.
 """
+
+import os
+import tempfile
 
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
@@ -32,13 +41,17 @@ from launch_ros.actions import Node
 
 from dh_tracker_bringup.graph_description import (
     DEFAULT_LAYOUT,
+    FOXGLOVE,
     LAYOUTS,
+    ProcessSpec,
     check_graph_params,
     params_files,
     process_env,
     processes,
     realtime_priority,
     selection_files,
+    viewer_processes,
+    viewer_scan_subscribers,
 )
 
 
@@ -60,7 +73,8 @@ def _nodes(context):
         estimator=LaunchConfiguration("estimator").perform(context),
         diffusion_um2_per_s=float(d) if d else None) + ([extra] if extra else [])
     procs = processes(layout, sim_hardware=sim)
-    problem = check_graph_params(files, [n for p in procs for n in p.nodes])
+    files, view_procs = _live_view(context, sim, files)
+    problem = check_graph_params(files, [n for p in procs + view_procs for n in p.nodes])
     if problem:
         raise RuntimeError(problem)
     priority = realtime_priority(mode, LaunchConfiguration("realtime_priority").perform(context))
@@ -76,7 +90,37 @@ def _nodes(context):
         if any(n.name == "instrument" for n in proc.nodes):
             actions.append(RegisterEventHandler(OnProcessExit(target_action=node,
                                                               on_exit=_on_instrument_exit)))
+    for proc in view_procs:
+        actions.append(Node(package=proc.package, executable=proc.executable,
+                            name=proc.remap_node_name, arguments=proc.arguments,
+                            parameters=files, output="screen", prefix=" ".join(proc.prefix),
+                            additional_env=process_env(proc, priority)))
     return actions
+
+
+def _live_view(context, sim, files):
+    """The params files and the processes of the live view (none unless asked for)."""
+    viewer = LaunchConfiguration("viewer").perform(context).lower() in ("true", "1")
+    port = LaunchConfiguration("foxglove_port").perform(context).strip()
+    if not (viewer or port):
+        return files, []
+    overrides = {}
+    if sim:
+        # the viewers also subscribe photon_scan: the instrument still waits for the
+        # tracker and the supervisor
+        overrides["instrument"] = {"min_scan_subscribers": 2 + viewer_scan_subscribers(sim)}
+    if port:
+        if not port.isdigit() or not 0 <= int(port) <= 65535:
+            raise RuntimeError(f"foxglove_port = {port!r}; expected a port 0-65535")
+        overrides["foxglove"] = {"port": int(port)}
+    import yaml
+
+    path = os.path.join(tempfile.mkdtemp(prefix="dh_launch_"), "live_view.yaml")
+    with open(path, "w") as f:
+        yaml.safe_dump({node: {"ros__parameters": params}
+                        for node, params in overrides.items()}, f)
+    procs = viewer_processes(sim) + ([ProcessSpec((FOXGLOVE,))] if port else [])
+    return files + [path], procs
 
 
 def generate_launch_description():
@@ -100,6 +144,11 @@ def generate_launch_description():
         DeclareLaunchArgument("diffusion_um2_per_s", default_value="",
                               description="D, um^2/s (empty: the params files'); picks the "
                                           "tuned settings of the nearest shipped D"),
+        DeclareLaunchArgument("viewer", default_value="false",
+                              description="also start the live view (viewer/* markers)"),
+        DeclareLaunchArgument("foxglove_port", default_value="",
+                              description="serve the live view to Foxglove on "
+                                          "ws://127.0.0.1:PORT (empty: off)"),
         DeclareLaunchArgument("params_file", default_value="",
                               description="extra params file loaded after the defaults"),
         OpaqueFunction(function=_nodes),
