@@ -24,6 +24,7 @@ and reported in one warning per episode.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -95,6 +96,11 @@ class _Episode:
     deadline_missed: list[int] = field(default_factory=list)
     loop_delay_scans: int = 0
     max_lateness_s: float = 0.0
+    #: loop/timing: scans 0 .. timed_through - 1 have their timing here
+    timed_through: int = 0
+    #: the result waiting for the timing of its tracked scans: (result, tracked scans,
+    #: steady ns when it was made)
+    waiting_result: Any = None
 
 
 
@@ -103,6 +109,8 @@ class Supervisor(Node):
 
     #: scans buffered behind a missing one before the gap is skipped
     MAX_PENDING = 200
+    #: a result waits at most this long for the loop/timing of its tracked scans, s
+    TIMING_WAIT_S = 0.5
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("supervisor", **kwargs)
@@ -162,6 +170,9 @@ class Supervisor(Node):
                 episode.deadline_missed.append(first + i)
                 if slack < 0.0:
                     episode.max_lateness_s = max(episode.max_lateness_s, -float(slack))
+        episode.timed_through = max(episode.timed_through, first + len(msg.deadline_missed))
+        if episode.waiting_result is not None:
+            self._send_when_timed(episode, retry=False)
 
     def _finish(self, index: int, timer: Any) -> None:
         timer.cancel()
@@ -320,12 +331,25 @@ class Supervisor(Node):
             error_xy=_nan_m(m.error_xy_nm[0]), error_xyz=_nan_m(m.error_xyz_nm[0]),
             mae=[_nan_m(v) for v in m.mae_nm[0]],
             mean_counts_per_scan=float(m.mean_counts_per_scan[0]),
-            count_rate=float(m.count_rate_kcps[0]) * 1e3,
-            loop_delay_scans=state.loop_delay_scans,
-            deadline_misses=sum(1 for k in state.deadline_missed
-                                if k < int(m.tracked_scans[0])),
-            max_lateness=state.max_lateness_s)
+            count_rate=float(m.count_rate_kcps[0]) * 1e3)
         result.header.stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
+        # The deadline misses of the tracked scans: their loop/timing batches (every 10 ms)
+        # may come after the loss was found; wait for them at most TIMING_WAIT_S.
+        state.waiting_result = (result, int(m.tracked_scans[0]), time.monotonic_ns())
+        self._send_when_timed(state)
+
+    def _send_when_timed(self, state: _Episode, retry: bool = True) -> None:
+        result, tracked, made_ns = state.waiting_result
+        if state.timed_through < tracked and \
+                time.monotonic_ns() - made_ns < self.TIMING_WAIT_S * 1e9:
+            if retry and self.context.ok():
+                timer = self.create_timer(0.02, lambda: self._retry_send(state, timer))
+            return
+        state.waiting_result = None
+        result.loop_delay_scans = state.loop_delay_scans
+        result.deadline_misses = sum(1 for k in state.deadline_missed if k < tracked)
+        result.max_lateness = state.max_lateness_s
+        episode = state.start
         self._result_pub.publish(result)
         self.results.append(result)
         self.get_logger().info(
@@ -334,6 +358,12 @@ class Supervisor(Node):
             f"E_xy {result.error_xy * 1e9:.1f} nm, E_xyz {result.error_xyz * 1e9:.1f} nm, "
             f"{result.deadline_misses} deadline misses (loop delay {result.loop_delay_scans} "
             f"scans)")
+
+    def _retry_send(self, state: _Episode, timer: Any) -> None:
+        timer.cancel()
+        self.destroy_timer(timer)
+        if state.waiting_result is not None:
+            self._send_when_timed(state)
 
     def destroy_node(self) -> None:
         self._timing.write(episodes_published=len(self.results))
