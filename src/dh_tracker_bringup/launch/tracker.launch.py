@@ -1,6 +1,7 @@
 """ros2 launch dh_tracker_bringup tracker.launch.py [clock_mode:=realtime] [use_sim_hardware:=false]
                                                     [layout:=sim_hardware] [params_file:=FILE]
                                                     [realtime_priority:=80]
+                                                    [loop_delay_scans:=1]
                                                     [viewer:=true] [foxglove_port:=8765]
 
 Starts the nodes of dh_tracker_bringup.graph_description.GRAPH with the installed params
@@ -16,7 +17,9 @@ launch with one line naming the file, line and the closest declared name.
 
 realtime_priority is the SCHED_FIFO priority of the loop's processes (auto: 80 in real
 time, 0 in lockstep; 0: normal scheduling; one warning and normal scheduling where the
-system does not permit it).
+system does not permit it). loop_delay_scans is the loop's declared delay m (the command
+answering scan k acts on scan k + 1 + m; auto: the layout's measured delay in real time,
+0 in lockstep), as ``graph --loop-delay-scans``.
 
 viewer:=true also starts the live view (tracker_viewer, and sim_viewer with the simulated
 hardware: visualization_msgs/MarkerArray on viewer/*, each in its own process at nice 10,
@@ -40,6 +43,8 @@ from dh_tracker_bringup.graph_description import (
     LAYOUTS,
     ProcessSpec,
     check_graph_params,
+    loop_delay_file,
+    loop_delay_scans,
     params_files,
     process_env,
     processes,
@@ -61,7 +66,8 @@ def _nodes(context):
     sim = LaunchConfiguration("use_sim_hardware").perform(context).lower() in ("true", "1")
     extra = LaunchConfiguration("params_file").perform(context)
     layout = LaunchConfiguration("layout").perform(context)
-    files = params_files(mode) + ([extra] if extra else [])
+    delay = loop_delay_scans(mode, layout, LaunchConfiguration("loop_delay_scans").perform(context))
+    files = params_files(mode) + [loop_delay_file(delay)] + ([extra] if extra else [])
     procs = processes(layout, sim_hardware=sim)
     files, view_procs = _live_view(context, sim, files)
     problem = check_graph_params(files, [n for p in procs + view_procs for n in p.nodes])
@@ -125,6 +131,9 @@ def generate_launch_description():
         DeclareLaunchArgument("realtime_priority", default_value="auto",
                               description="SCHED_FIFO priority of the loop processes "
                                           "(auto: 80 in realtime, 0 in lockstep; 0: off)"),
+        DeclareLaunchArgument("loop_delay_scans", default_value="auto",
+                              description="the loop's declared delay m, scans (auto: the "
+                                          "layout's measured delay in realtime, 0 in lockstep)"),
         DeclareLaunchArgument("viewer", default_value="false",
                               description="also start the live view (viewer/* markers)"),
         DeclareLaunchArgument("foxglove_port", default_value="",
