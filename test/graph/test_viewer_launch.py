@@ -31,12 +31,15 @@ def test_viewer_and_foxglove_start_off_the_loop(launch_stubs, mode):  # noqa: F8
     nodes = _launch({"clock_mode": mode, "foxglove_port": "8799"})
     by_exe = {n.kwargs["executable"]: n for n in nodes}
     assert {"tracker_viewer", "sim_viewer", "foxglove"} <= set(by_exe)
+    plain = {n.kwargs["executable"]: n for n in _launch({"clock_mode": mode})}
     extra = by_exe["tracker"].kwargs["parameters"][-1]
-    assert by_exe["tracker"].kwargs["parameters"] == params_files(mode) + [extra]
+    # the loop's processes get the same params files as without the viewer, and one more
+    assert by_exe["tracker"].kwargs["parameters"] == plain["tracker"].kwargs["parameters"] \
+        + [extra]
     overrides = yaml.safe_load(open(extra))
     assert overrides["instrument"]["ros__parameters"]["min_scan_subscribers"] == 2 + 2
     assert overrides["foxglove"]["ros__parameters"]["port"] == 8799
-    files = params_files(mode) + [extra]
+    files = plain["tracker"].kwargs["parameters"] + [extra]
     for proc in viewer_processes() + [ProcessSpec((FOXGLOVE,))]:
         node = by_exe[proc.executable]
         assert node.kwargs["prefix"] == "nice -n 10"
