@@ -126,3 +126,13 @@ def test_draw_run_without_estimates(lockstep_bag, tmp_path):
     run.est_t = np.zeros(0)
     draw_run(run, tmp_path / "a.png")
     assert (tmp_path / "a.png").stat().st_size > 0
+
+
+def test_missing_scans_break_the_lines():
+    from dh_tracker_bag.core.plot import _gapped, _mean
+
+    t, xy = _gapped(np.array([0, 1, 2, 5, 6]), np.arange(5.0), np.arange(10.0).reshape(5, 2))
+    assert np.isnan(t[3]) and t[[0, 1, 2, 4, 5]].tolist() == [0, 1, 2, 3, 4]
+    assert np.isnan(xy[3]).all() and xy[4].tolist() == [6.0, 7.0]
+    m = _mean(t, 3)
+    assert np.isnan(m[3]) and m[1] == pytest.approx(1.0) and m[2] == pytest.approx(1.5)

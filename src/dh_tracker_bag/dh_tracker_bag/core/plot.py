@@ -22,12 +22,29 @@ ZOOM_S = 0.05
 
 
 def _mean(values: np.ndarray, n: int) -> np.ndarray:
-    """Moving mean over n samples (same length; shorter windows at the ends)."""
+    """Moving mean over n samples (same length; shorter windows at the ends), of the
+    finite samples only; NaN where ``values`` is NaN (a gap stays a gap)."""
     v = np.asarray(values, dtype=float)
     if v.size == 0 or n <= 1:
         return v
     k = np.ones(n)
-    return np.convolve(v, k, "same") / np.convolve(np.ones_like(v), k, "same")
+    finite = np.isfinite(v)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.convolve(np.where(finite, v, 0.0), k, "same") / np.convolve(
+            finite.astype(float), k, "same")
+    out[~finite] = np.nan
+    return out
+
+
+def _gapped(index: np.ndarray, *columns: np.ndarray) -> list[np.ndarray]:
+    """``columns`` (each of len(index) rows) with a NaN row wherever scans are missing
+    (a jump of the scan index), so that a line is broken there instead of drawn across."""
+    cut = np.flatnonzero(np.diff(index) > 1) + 1
+    out = []
+    for c in columns:
+        c = np.asarray(c, dtype=float)
+        out.append(np.insert(c, cut, np.nan, axis=0))
+    return out
 
 
 def _title(run: RunData) -> str:
@@ -38,6 +55,11 @@ def _title(run: RunData) -> str:
     if run.diffusion_m2_per_s is not None:
         parts.append(f"D = {run.diffusion_m2_per_s * 1e12:g} um^2/s")
     parts.append(f"{run.t[-1] if run.t.size else 0:.2f} s, {run.t.size} scans")
+    if run.scan_index.size:
+        span = int(run.scan_index[-1] - run.scan_index[0] + 1)
+        if span > run.t.size:
+            parts[-1] += f" ({span - run.t.size} of scans {run.scan_index[0]}.." \
+                         f"{run.scan_index[-1]} missing: gaps in the lines)"
     if run.tracking_time_s is not None:
         parts.append(f"T_track = {run.tracking_time_s:.3f} s"
                      + (" (lost)" if run.lost else ""))
@@ -58,8 +80,9 @@ def draw_run(run: RunData, png: str | Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    t, c_um = run.t, run.centre_m * 1e6
-    truth_um = None if run.truth_m is None else run.truth_m * 1e6
+    t_scan = run.t
+    t, c_um = _gapped(run.scan_index, run.t, run.centre_m * 1e6)
+    truth_um = None if run.truth_m is None else _gapped(run.scan_index, run.truth_m * 1e6)[0]
     fig = plt.figure(figsize=(16, 11), layout="constrained")
     grid = fig.add_gridspec(4, 2, width_ratios=[1.0, 1.25])
     fig.suptitle(_title(run) + ("\n" + missing_line(run) if run.missing else ""),
@@ -86,11 +109,11 @@ def draw_run(run: RunData, png: str | Path) -> None:
             ax.set_title(f"position against time (inset: the last {ZOOM_S * 1e3:.0f} ms, "
                          "one point per scan)")
             ax.legend(loc="upper left", fontsize=8)
-        if t.size > 2:
+        if t_scan.size > 2:
             # room on the right for the inset, so that it hides none of the episode
-            ax.set_xlim(t[0], t[-1] + 0.32 * (t[-1] - t[0]))
-            ax.set_xticks([x for x in ax.get_xticks() if t[0] <= x <= t[-1]])
-            zoom = t >= t[-1] - ZOOM_S
+            ax.set_xlim(t_scan[0], t_scan[-1] + 0.32 * (t_scan[-1] - t_scan[0]))
+            ax.set_xticks([x for x in ax.get_xticks() if t_scan[0] <= x <= t_scan[-1]])
+            zoom = t >= t_scan[-1] - ZOOM_S
             inset = ax.inset_axes([0.78, 0.08, 0.21, 0.84])
             if truth_um is not None:
                 inset.plot(t[zoom], truth_um[zoom, axis], ".-", color=PARTICLE, lw=0.6,
@@ -101,11 +124,12 @@ def draw_run(run: RunData, png: str | Path) -> None:
         ax.grid(alpha=0.3)
 
     ax = fig.add_subplot(grid[2, 0])
-    n = max(1, int(round(0.01 / max(float(np.median(np.diff(t))), 1e-9)))) if t.size > 1 \
-        else 1
-    ax.plot(t, _mean(run.lobe_counts[:, 0], n), color=LOBE1, lw=0.8, label="lobe 1 (peak)")
-    ax.plot(t, _mean(run.lobe_counts[:, 1], n), color=LOBE2, lw=0.8, label="lobe 2")
-    ax.plot(t, _mean(run.total_counts, n), color="0.4", lw=0.8, label="total")
+    n = max(1, int(round(0.01 / max(float(np.median(np.diff(t_scan))), 1e-9)))) \
+        if t_scan.size > 1 else 1
+    lobes, total = _gapped(run.scan_index, run.lobe_counts, run.total_counts)
+    ax.plot(t, _mean(lobes[:, 0], n), color=LOBE1, lw=0.8, label="lobe 1 (peak)")
+    ax.plot(t, _mean(lobes[:, 1], n), color=LOBE2, lw=0.8, label="lobe 2")
+    ax.plot(t, _mean(total, n), color="0.4", lw=0.8, label="total")
     ax.set_ylabel("counts per scan")
     ax.set_title(f"counts per lobe (each point counts for the nearer peak; "
                  f"{n}-scan mean)")
@@ -113,7 +137,7 @@ def draw_run(run: RunData, png: str | Path) -> None:
     ax.grid(alpha=0.3)
 
     ax = fig.add_subplot(grid[3, 1])
-    err = run.error_m
+    err = None if run.error_m is None else _gapped(run.scan_index, run.error_m)[0]
     if err is not None:
         lateral = np.hypot(err[:, 0], err[:, 1]) * 1e9
         ax.plot(t, lateral, color="#2b8a3e", lw=0.5, alpha=0.45)
@@ -159,8 +183,8 @@ def draw_run(run: RunData, png: str | Path) -> None:
                 va="center", transform=ax.transAxes, color="0.4")
         ax.set_title("loop timing")
         ax.set_yticks([])
-        if t.size > 1:
-            ax.set_xlim(t[0], t[-1])
+        if t_scan.size > 1:
+            ax.set_xlim(t_scan[0], t_scan[-1])
     ax.set_xlabel("time (s)")
     ax.grid(alpha=0.3)
     fig.savefig(png, dpi=110)
