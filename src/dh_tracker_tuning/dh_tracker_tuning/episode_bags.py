@@ -237,7 +237,9 @@ def write_episode_bag(
                 error_xy=float(m.error_xy_nm[i]) * _M, error_xyz=float(m.error_xyz_nm[i]) * _M,
                 mae=np.asarray(m.mae_nm[i], dtype=np.float64) * _M,
                 mean_counts_per_scan=float(m.mean_counts_per_scan[i]),
-                count_rate=float(m.count_rate_kcps[i]) * 1e3)
+                count_rate=float(m.count_rate_kcps[i]) * 1e3,
+                # a simulated episode meets every deadline of its declared delay
+                loop_delay_scans=int(config.delay_scans), deadline_misses=0, max_lateness=0.0)
         end_ns = stamps[-1] + period_ns
         put("episode_event", end_ns, event(EVENT_END, end_ns, steps))
         if reference_run:
