@@ -76,6 +76,7 @@ class SimViewer(Node):
                                  topics.EVENTS_QOS)
         self.markers_pub = self.create_publisher(MarkerArray, view.SIM_MARKERS, view.VIEW_QOS)
         self.error_pub = self.create_publisher(Vector3Stamped, view.ERROR, view.VIEW_QOS)
+        self._last: tuple[TruthSample, Any] | None = None
         self.truths: dict[tuple[int, int], PointStamped] = {}
         self.scans: dict[tuple[int, int], PhotonScan] = {}
         self.create_timer(1.0 / self.settings.display_rate_hz, self.tick)
@@ -92,6 +93,9 @@ class SimViewer(Node):
         if msg.episode_index == self.view.episode_index:
             self.view.finish(EpisodeSummary(msg.episode_index, msg.tracking_time,
                                             msg.error_xy, msg.lost))
+            if self._last is not None:      # the scans have stopped: show the result now
+                sample, stamp = self._last
+                self.markers_pub.publish(view.marker_array(self.view.markers(sample), stamp))
 
     def tick(self) -> None:
         if self.seed_truth is not None:
@@ -113,6 +117,7 @@ class SimViewer(Node):
             stamp_s=key[0] + 1e-9 * key[1], particle_m=(p.x, p.y, p.z),
             centre_m=None if scan is None else (scan.centre.x, scan.centre.y, scan.centre.z),
             radius_m=0.0 if scan is None else scan.radius)
+        self._last = (sample, truth.header.stamp)
         self.markers_pub.publish(view.marker_array(self.view.update(sample),
                                                    truth.header.stamp))
         if sample.error_m is not None:
@@ -137,6 +142,7 @@ class SimViewer(Node):
                      nanosec=newest.stamp_ns % 1_000_000_000)
         sample = TruthSample(stamp_s=newest.stamp_ns * 1e-9, particle_m=particle,
                              centre_m=newest.centre_m, radius_m=newest.radius_m)
+        self._last = (sample, stamp)
         self.markers_pub.publish(view.marker_array(self.view.update(sample), stamp))
         self.error_pub.publish(view.vector3_stamped(stamp, sample.error_m))
 
