@@ -7,6 +7,7 @@ first miss is read from ``loop/timing``, not assumed) and is printed, not assert
 
 from __future__ import annotations
 
+import copy
 import warnings
 
 import numpy as np
@@ -63,8 +64,12 @@ def test_realtime_equals_its_lockstep_twin_up_to_the_first_deadline_miss(graph, 
     lockstep with the same seed and m = 1: every scan before the first deadline miss has
     the same counts at the same centre, and in both the command answering scan k - 1 - m
     positioned scan k."""
-    graph.listen(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
-    graph.listen(LoopTiming, topics.LOOP_TIMING, topics.LOOP_QOS)
+    # A reader history for the whole episode: this test's executor may fall seconds behind
+    # the 2 kHz scans on a busy machine, and a keep-last-1000 reader then drops the oldest.
+    deep = copy.copy(topics.LOOP_QOS)
+    deep.depth = 20_000
+    graph.listen(PhotonScan, topics.PHOTON_SCAN, deep)
+    graph.listen(LoopTiming, topics.LOOP_TIMING, deep)
     graph.listen(EpisodeEvent, topics.EPISODE_EVENT, topics.EVENTS_QOS)
     graph.listen(PointStamped, topics.GROUND_TRUTH, topics.LOOP_QOS)  # lockstep waits for it
     tracker = _realtime_section("tracker")
@@ -78,8 +83,7 @@ def test_realtime_equals_its_lockstep_twin_up_to_the_first_deadline_miss(graph, 
     # dropped)
     first_miss = next((k for k in range(n) if k not in live_timing or live_timing[k][1]), n)
     misses = sum(missed for _, missed in live_timing.values())
-    # (on a busy machine this test's own reader may lose scans its writer's history no
-    # longer holds: those are not compared)
+    # (should this test's reader still lose a scan, it is not compared)
     compared = [k for k in range(first_miss) if k in live and k in twin]
     print(f"\n{estimator}: real time equals its twin for scans 0..{first_miss - 1} of {n} "
           f"({len(compared)} of them received here); {misses} deadline misses in the episode")
