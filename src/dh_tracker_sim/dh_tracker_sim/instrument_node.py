@@ -657,6 +657,8 @@ class Instrument(Node):
         self._timing.write(clock_mode=self._values["clock_mode"],
                            scans_published=self.scans_published, fresh_scans=self.fresh_scans,
                            scans_in_episode=self._k, scans_dropped=self.scans_dropped,
+                           loop_delay_scans=self._delay, deadline_misses=self.deadline_misses,
+                           late_states=self.late_states, max_lateness_ns=self.max_lateness_ns,
                            trace_fields=["scan", "late_us", "delay_scans", "stage_x_nm",
                                          "stage_y_nm", "stage_z_nm", "particle_x_nm",
                                          "particle_y_nm", "particle_z_nm"],
