@@ -232,6 +232,8 @@ class Supervisor(Node):
             if len(episode.pending) > self.MAX_PENDING and episode.next_scan not in \
                     episode.pending:
                 self._advance(index)             # reports and skips the gap
+                if episode.published:            # (it may have found the loss)
+                    continue
             errors, totals = [], []
             while episode.next_scan in episode.pending:
                 error, total, episode.n_points = episode.pending.pop(episode.next_scan)
