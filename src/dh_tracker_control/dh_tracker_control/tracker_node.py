@@ -20,8 +20,10 @@ from the ``ml_*`` parameters and ``rotation_rad_per_nm``). The ml filter keeps i
 between scans and resets at scan_index 0 (a new episode).
 
 Per scan, the estimate runs in Python floats (core.tracker.SingleScanEstimator: the same
-numbers as core.tracker.estimate without numpy's per-call overhead) and the outgoing
-messages are reused; DH_TRACKER_PROFILE=<folder> records per-callback timings.
+numbers as core.tracker.estimate without numpy's per-call overhead); photon_scan is taken
+as CDR bytes (a raw subscription) and stage/command published as bytes packed into a
+buffer kept per frame (dh_tracker_common.core.cdr: the same message on the wire, no rclpy
+message conversion either way); DH_TRACKER_PROFILE=<folder> records per-callback timings.
 """
 
 from __future__ import annotations
@@ -34,6 +36,12 @@ from geometry_msgs.msg import PointStamped
 from rclpy.node import Node
 
 from dh_tracker_common import topics
+from dh_tracker_common.core.cdr import (
+    CdrError,
+    PhotonScanView,
+    PointStampedPacker,
+    unpack_photon_scan,
+)
 from dh_tracker_common.params import (
     CallbackTiming,
     Param,
@@ -111,18 +119,22 @@ def build_config(values: dict[str, Any]) -> ControllerConfig:
         ml_iterations=int(values["ml_iterations"]), ml_velocity_gain=values["ml_velocity_gain"])
 
 
-def scan_problem(msg: PhotonScan) -> str | None:
-    """What is wrong with a photon scan, or None if it is usable."""
+def scan_problem(msg: PhotonScan | PhotonScanView) -> str | None:
+    """What is wrong with a photon scan (a message or its unpacked CDR), or None if it is
+    usable."""
     n = len(msg.counts)
     if len(msg.angles) != n:
         return f"{len(msg.angles)} angles for {n} counts"
     if n < 3:
         return f"{n} points; at least 3 are needed"
-    centre = (msg.centre.x, msg.centre.y, msg.centre.z)
+    if isinstance(msg, PhotonScanView):
+        centre, radius = msg.centre_m, msg.radius_m
+    else:
+        centre, radius = (msg.centre.x, msg.centre.y, msg.centre.z), msg.radius
     if not all(math.isfinite(v) for v in centre):
         return f"non-finite centre {centre}"
-    if not math.isfinite(msg.radius) or msg.radius <= 0.0:
-        return f"radius {msg.radius} m; expected a finite value > 0"
+    if not math.isfinite(radius) or radius <= 0.0:
+        return f"radius {radius} m; expected a finite value > 0"
     if not all(map(math.isfinite, msg.angles)):
         return "non-finite angles"
     return None
@@ -140,15 +152,15 @@ class Tracker(Node):
                                                   topics.LOOP_QOS)
         self._estimate_pub = self.create_publisher(TrackerEstimate, topics.TRACKER_ESTIMATE,
                                                    topics.LOOP_QOS)
-        self._command_msg = PointStamped()        # reused: publish copies them
-        self._estimate_msg = TrackerEstimate()
+        self._command_cdr: PointStampedPacker | None = None   # per frame_id, reused
+        self._estimate_msg = TrackerEstimate()      # reused: publish copies it
         self._timing = timing = CallbackTiming.from_env(self.get_name())
         self._send_command = timing.wrap("publish stage/command", self._command_pub.publish)
         self._send_estimate = timing.wrap("publish tracker/estimate", self._estimate_pub.publish)
         self.create_subscription(PhotonScan, topics.PHOTON_SCAN,
                                  timing.wrap("on_scan", self._on_scan),
                                  queue_qos(int(values["scan_queue_depth"]),
-                                           bool(values["scan_best_effort"])))
+                                           bool(values["scan_best_effort"])), raw=True)
         self.scans_used = 0
         self.scans_dropped = 0
         self._last_command: list[float] | None = None
@@ -170,11 +182,19 @@ class Tracker(Node):
         self._loop_gains = [float(a_xy), float(a_xy), float(a_z)]
         self._ml = SingleScanMl(*ml_parts(values)) if self._config.estimator == "ml" else None
 
-    def _on_scan(self, msg: PhotonScan) -> None:
+    def _on_scan(self, data: bytes) -> None:
         if self._reaction is not None:
             start = time.perf_counter_ns()
-            stamp = msg.header.stamp
-            self._age.append(time.time_ns() - stamp.sec * 1_000_000_000 - stamp.nanosec)
+        try:
+            msg = unpack_photon_scan(data)
+        except CdrError as error:
+            self.scans_dropped += 1
+            self.get_logger().error(f"dropping a malformed photon scan: {error} "
+                                    f"({self.scans_dropped} dropped so far)",
+                                    throttle_duration_sec=1.0)
+            return
+        if self._reaction is not None:
+            self._age.append(time.time_ns() - msg.sec * 1_000_000_000 - msg.nanosec)
         problem = scan_problem(msg)
         if problem is not None:
             self.scans_dropped += 1
@@ -183,15 +203,16 @@ class Tracker(Node):
                 f"({self.scans_dropped} dropped so far)", throttle_duration_sec=1.0)
             return
         est = self._estimator.estimate(msg.counts, msg.angles)
-        c = msg.centre
-        centre = [c.x * 1e9, c.y * 1e9, c.z * 1e9]
+        cx, cy, cz = msg.centre_m
+        centre = [cx * 1e9, cy * 1e9, cz * 1e9]
         locked = est.total >= self._min_counts
         if self._ml is not None and msg.scan_index == 0:
             self._ml.reset()
         if not locked:
             x, y, z = centre
         elif self._ml is not None:
-            (x, y, z), _ = self._ml.command_nm(centre, msg.counts, msg.angles, msg.radius * 1e9)
+            (x, y, z), _ = self._ml.command_nm(centre, msg.counts, msg.angles,
+                                               msg.radius_m * 1e9)
         elif self._compensate:
             if self._last_command is None or msg.episode_index != self._last_episode:
                 self._last_command, self._last_episode = centre, msg.episode_index
@@ -200,11 +221,11 @@ class Tracker(Node):
         else:
             x, y, z = self._estimator.command_nm(centre, est, self._gains)
 
-        cmd = self._command_msg
-        cmd.header = msg.header
-        point = cmd.point
-        point.x, point.y, point.z = x / 1e9, y / 1e9, z / 1e9
-        self._send_command(cmd)
+        cmd = self._command_cdr
+        if cmd is None or cmd.frame_id != msg.frame_id:
+            cmd = self._command_cdr = PointStampedPacker(msg.frame_id)
+        # the command carries the scan's header (stamp and frame)
+        self._send_command(cmd.pack(msg.sec, msg.nanosec, x / 1e9, y / 1e9, z / 1e9))
         if self._reaction is not None:
             self._reaction.append(time.perf_counter_ns() - start)
         if not self._estimate_pub.get_subscription_count():
@@ -212,12 +233,14 @@ class Tracker(Node):
             self.scans_used += 1
             return
         out = self._estimate_msg
-        out.header = msg.header
+        out.header.stamp.sec, out.header.stamp.nanosec = msg.sec, msg.nanosec
+        out.header.frame_id = msg.frame_id
         out.scan_index = msg.scan_index
         out.e_x, out.e_y, out.theta_hat = est.e_x, est.e_y, est.theta_hat
         out.z_error = -est.theta_hat / self._config.rotation_rad_per_nm * 1e-9
         out.total_counts = est.total
-        out.command = point
+        point = out.command
+        point.x, point.y, point.z = x / 1e9, y / 1e9, z / 1e9
         out.lock_state = TrackerEstimate.STATE_LOCKED if locked else TrackerEstimate.STATE_ACQUIRING
         self._send_estimate(out)
         self.scans_used += 1

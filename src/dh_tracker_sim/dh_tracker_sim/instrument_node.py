@@ -20,16 +20,17 @@ Clock modes (``clock_mode``):
   episode). The fraction of scans built on the state answering the previous scan is
   counted as "fresh". ``particle/ground_truth`` is built only while someone subscribes.
 
-Per-scan work avoids numpy's per-call overhead (core.instrument.SingleScanMeasurer) and
-reuses its messages; DH_TRACKER_PROFILE=<folder> records per-callback timings
-(ros_params.CallbackTiming).
+Per-scan work avoids numpy's per-call overhead (core.instrument.SingleScanMeasurer);
+photon_scan and the ground truth are published as CDR bytes packed into buffers kept per
+episode and stage/state is taken raw (dh_tracker_common.core.cdr: the same messages on the
+wire without rclpy's message conversion); DH_TRACKER_PROFILE=<folder> records per-callback
+timings (ros_params.CallbackTiming).
 """
 
 from __future__ import annotations
 
 import threading
 import time
-from array import array
 from collections import deque
 from typing import Any
 
@@ -43,6 +44,12 @@ from std_srvs.srv import Trigger
 
 from dh_tracker_common import topics
 from dh_tracker_common.conversions import ns_to_stamp
+from dh_tracker_common.core.cdr import (
+    CdrError,
+    PhotonScanPacker,
+    PointStampedPacker,
+    unpack_point_stamped,
+)
 from dh_tracker_common.core.validation import check_range
 from dh_tracker_common.params import (
     M_PER_NM,
@@ -150,7 +157,8 @@ class Instrument(Node):
         self._send_truth = timing.wrap("publish ground_truth", self._truth_pub.publish)
         self._measure = timing.wrap("measure (core)", self._measurer.counts)
         self.create_subscription(PointStamped, topics.STAGE_STATE,
-                                 timing.wrap("on_state", self._on_state), topics.STATE_QOS)
+                                 timing.wrap("on_state", self._on_state), topics.STATE_QOS,
+                                 raw=True)
         self.create_service(Trigger, topics.END_EPISODE_SERVICE, self._on_end_request)
 
         self._stage_nm = [0.0, 0.0, 0.0]
@@ -170,9 +178,9 @@ class Instrument(Node):
         # profiling: the last real-time scans (index, lateness us, scans of delay, stage nm,
         # particle nm), for a replay of how an episode was lost
         self._trace: deque[tuple] | None = deque(maxlen=4000) if timing.enabled else None
-        # Messages reused scan after scan (publish copies them); only the fields change.
-        self._scan_msg = PhotonScan()
-        self._truth_msg = PointStamped()
+        # CDR buffers reused scan after scan (set up per episode); only the fields change.
+        self._scan_cdr: PhotonScanPacker | None = None
+        self._truth_cdr: PointStampedPacker | None = None
         self._clock_msg = ClockMsg()
         self._t0_ns = 0                # realtime: ROS time of scan 0 of the episode
         self._t0_steady_ns = 0         # steady time of scan 0 of the episode
@@ -233,12 +241,11 @@ class Instrument(Node):
             self._seed, self._n_scans, self._motion.diffusion_um2_per_s, self._scan.period_s,
             start_nm=np.array(self._stage_nm)).tolist()
         self._k = 0
-        msg, frame = self._scan_msg, str(self._values["frame_id"])
-        msg.episode_index = self._episode
-        msg.angles = array("d", scan_angles_rad(self._scan.n_points).tolist())
-        msg.radius = self._scan.scan_radius_nm * M_PER_NM
-        msg.dwell_time = self._scan.dwell_time_s
-        msg.header.frame_id = self._truth_msg.header.frame_id = frame
+        frame = str(self._values["frame_id"])
+        self._scan_cdr = PhotonScanPacker(frame, scan_angles_rad(self._scan.n_points).tolist(),
+                                          self._scan.scan_radius_nm * M_PER_NM,
+                                          self._scan.dwell_time_s)
+        self._truth_cdr = PointStampedPacker(frame)
         self._t0_ns = self.get_clock().now().nanoseconds
         # steady (CLOCK_MONOTONIC) time, the same base as self._steady
         self._t0_steady_ns = self._progress_ns = time.monotonic_ns()
@@ -323,27 +330,22 @@ class Instrument(Node):
         particle = self._trajectory[self._k]
         if stage is None:
             stage = self._delayed[0] if self._delay and self._delayed else self._stage_nm
-        msg = self._scan_msg
         pre = self._pre
         if pre is not None and pre[0] == self._episode and pre[1] == self._k \
                 and pre[2] is stage:
-            msg.counts = pre[3]        # measured when this stage state arrived (below)
+            counts = pre[3]            # measured when this stage state arrived (below)
         else:
-            msg.counts = array("I", self._measure(self._seed, self._k, stage, particle))
+            counts = self._measure(self._seed, self._k, stage, particle)
         self._pre = None
-        msg.scan_index = self._k
-        centre = msg.centre
-        centre.x, centre.y, centre.z = stage[0] / 1e9, stage[1] / 1e9, stage[2] / 1e9
-        msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+        assert self._scan_cdr is not None and self._truth_cdr is not None
+        data = self._scan_cdr.pack(sec, nanosec, self._k, self._episode,
+                                   (stage[0] / 1e9, stage[1] / 1e9, stage[2] / 1e9), counts)
         # The scan first: it is on the loop's critical path; truth and clock are not.
         self._timing.sent(stamp_ns)
-        self._send_scan(msg)
+        self._send_scan(data)
         if self._lockstep or self._truth_pub.get_subscription_count():
-            truth = self._truth_msg
-            point = truth.point
-            point.x, point.y, point.z = particle[0] / 1e9, particle[1] / 1e9, particle[2] / 1e9
-            truth.header.stamp.sec, truth.header.stamp.nanosec = sec, nanosec
-            self._send_truth(truth)
+            self._send_truth(self._truth_cdr.pack(sec, nanosec, particle[0] / 1e9,
+                                                  particle[1] / 1e9, particle[2] / 1e9))
         if self._clock_pub is not None and self._clock_pub.get_subscription_count():
             clock = self._clock_msg.clock
             clock.sec, clock.nanosec = sec, nanosec
@@ -372,11 +374,15 @@ class Instrument(Node):
         self.get_logger().info(f"episode {self._episode}: {self._k} of {self._n_scans} scans "
                                f"({self._k / self._n_scans:.0%}), {speed:.2f}x real time")
 
-    def _on_state(self, msg: PointStamped) -> None:
-        stamp = msg.header.stamp
-        stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
-        point = msg.point
-        self._stage_nm = position = [point.x * 1e9, point.y * 1e9, point.z * 1e9]
+    def _on_state(self, data: bytes) -> None:
+        try:
+            msg = unpack_point_stamped(data)
+        except CdrError as error:
+            self.get_logger().error(f"dropping a malformed stage state: {error}",
+                                    throttle_duration_sec=1.0)
+            return
+        stamp_ns = msg.sec * 1_000_000_000 + msg.nanosec
+        self._stage_nm = position = [msg.x * 1e9, msg.y * 1e9, msg.z * 1e9]
         self._state_stamp_ns = stamp_ns
         self._timing.answered(stamp_ns)
         if not self._lockstep:
@@ -401,8 +407,8 @@ class Instrument(Node):
                     # This state is the position valid at the next scan's due time (unless
                     # another arrives first): measure that scan now, off the critical path.
                     k = self._k
-                    self._pre = (self._episode, k, position, array("I", self._measure(
-                        self._seed, k, position, self._trajectory[k])))
+                    self._pre = (self._episode, k, position, self._measure(
+                        self._seed, k, position, self._trajectory[k]))
             return
         if not self._running or stamp_ns != self._pending_ns:
             return

@@ -17,6 +17,10 @@ answering scan k reaches the instrument before it measures scan k+1.
   bandwidths 0) is at its (clipped) target the moment a command arrives and has nothing
   to step in between: its timer is paused (no 2 kHz wake-ups) until a parameter change
   gives it a lag.
+
+stage/command is taken as CDR bytes (a raw subscription) and stage/state published as
+bytes packed into a buffer kept per frame (dh_tracker_common.core.cdr): the same messages
+on the wire without rclpy's message conversion.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from dh_tracker_common import topics
+from dh_tracker_common.core.cdr import CdrError, PointStampedPacker, unpack_point_stamped
 from dh_tracker_common.params import (
     CallbackTiming,
     Param,
@@ -85,8 +90,9 @@ class Stage(Node):
         self._target_nm = np.zeros(3)
         self._updated_ns = 0      # realtime: steady time the model was last advanced to
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._stamp = self.get_clock().now().to_msg()
-        self._state_msg = PointStamped()   # reused: publish copies it
+        now = self.get_clock().now().to_msg()
+        self._stamp = (now.sec, now.nanosec)
+        self._state_cdr = PointStampedPacker(self._frame)   # reused: publish copies it
         self._state_pub = self.create_publisher(PointStamped, topics.STAGE_STATE,
                                                 topics.STATE_PUBLISHER_QOS)
         self._timing = timing = CallbackTiming.from_env(self.get_name())
@@ -94,7 +100,7 @@ class Stage(Node):
         self.create_subscription(PointStamped, topics.STAGE_COMMAND,
                                  timing.wrap("on_command", self._on_command),
                                  queue_qos(int(values["command_queue_depth"]),
-                                           bool(values["command_best_effort"])))
+                                           bool(values["command_best_effort"])), raw=True)
         self._lockstep = values["clock_mode"] == "lockstep"
         if not self._lockstep:
             self._timer = self.create_timer(self._period_s, timing.wrap("tick", self._tick),
@@ -108,6 +114,7 @@ class Stage(Node):
     def _apply(self, config: object, values: dict[str, Any]) -> None:
         self._config = config  # type: ignore[assignment]
         self._frame = str(values["frame_id"])
+        self._state_cdr = PointStampedPacker(self._frame)
         self._pause_timer_if_ideal()
 
     def _pause_timer_if_ideal(self) -> None:
@@ -144,15 +151,17 @@ class Stage(Node):
                                           config.travel_xy_nm, config.travel_z_nm)
 
     def _publish(self) -> None:
-        msg = self._state_msg
-        point, (x, y, z) = msg.point, self._position_nm.tolist()
-        point.x, point.y, point.z = x / 1e9, y / 1e9, z / 1e9
-        msg.header.stamp, msg.header.frame_id = self._stamp, self._frame
-        self._send_state(msg)
+        x, y, z = self._position_nm.tolist()
+        self._send_state(self._state_cdr.pack(*self._stamp, x / 1e9, y / 1e9, z / 1e9))
 
-    def _on_command(self, msg: PointStamped) -> None:
-        point = msg.point
-        target = [point.x * 1e9, point.y * 1e9, point.z * 1e9]
+    def _on_command(self, data: bytes) -> None:
+        try:
+            msg = unpack_point_stamped(data)
+        except CdrError as error:
+            self.get_logger().error(f"dropping a malformed stage command: {error}",
+                                    throttle_duration_sec=1.0)
+            return
+        target = [msg.x * 1e9, msg.y * 1e9, msg.z * 1e9]
         if not all(map(math.isfinite, target)):
             self.get_logger().error(f"dropping non-finite stage command {target} nm",
                                     throttle_duration_sec=1.0)
@@ -164,7 +173,7 @@ class Stage(Node):
         else:
             self._advance_to_now()     # towards the previous target until now
             self._target_nm = target
-        self._stamp = msg.header.stamp
+        self._stamp = (msg.sec, msg.nanosec)
         self._publish()
 
     def _tick(self) -> None:
