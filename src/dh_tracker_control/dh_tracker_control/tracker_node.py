@@ -91,6 +91,9 @@ TRACKER_PARAMS = (
     Param("ml_rate_hz", 2000.0, "ml motion model: scan rate, Hz", 1e-3, 1e6),
     Param("ml_iterations", 3, "ml: Fisher-scoring steps per scan", 1, 50),
     Param("ml_velocity_gain", 0.0, "ml: drift integral gain (0: no drift term)", 0.0, 1.0),
+    Param("loop_delay_scans", 0,
+          "m, the loop's declared delay (the command answering scan k acts on scan k + 1 + m): "
+          "the ml command predicts the particle m + 1 scans ahead", 0, 10_000),
     Param("scan_queue_depth", 1000,
           "photon_scan messages kept for the tracker (1: always act on the newest scan, "
           "as real time wants; lockstep has one scan in flight)", 1, 100_000, read_only=True),
@@ -103,7 +106,8 @@ def ml_parts(values: dict[str, Any]) -> tuple[PsfModel, MlSettings]:
                      values["ml_lobe_sigma_nm"], values["rotation_rad_per_nm"],
                      values["ml_background_counts"])
     settings = MlSettings(values["ml_diffusion_um2_per_s"], 1.0 / values["ml_rate_hz"],
-                          int(values["ml_iterations"]), velocity_gain=values["ml_velocity_gain"])
+                          int(values["ml_iterations"]), velocity_gain=values["ml_velocity_gain"],
+                          delay_scans=int(values["loop_delay_scans"]))
     return model, settings
 
 
@@ -214,7 +218,9 @@ class Tracker(Node):
             (x, y, z), _ = self._ml.command_nm(centre, msg.counts, msg.angles,
                                                msg.radius_m * 1e9)
         elif self._compensate:
-            if self._last_command is None or msg.episode_index != self._last_episode:
+            if self._last_command is None or msg.episode_index != self._last_episode \
+                    or msg.scan_index == 0:
+                # a new episode (or the repeated lock-on scan 0 of a real-time one)
                 self._last_command, self._last_episode = centre, msg.episode_index
             x, y, z = self._last_command = self._estimator.compensated_command_nm(
                 centre, self._last_command, est, self._gains, self._loop_gains)
