@@ -13,6 +13,7 @@ recorder:
     compression: none           # none | zstd | lz4
     fsync: false
     max_duration_s: 0.0         # 0: until SIGINT/SIGTERM
+    take_period_s: 0.01         # system time: every topic taken this often (no wake-up per message)
     stats_period_s: 5.0
     subscribe_last: ""          # e.g. /photon_scan: subscribed only after ...
     subscribe_last_after: ""    # ... these (comma-separated) are; graph --record sets both

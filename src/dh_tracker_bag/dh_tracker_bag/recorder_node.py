@@ -6,6 +6,14 @@ publisher (so its offered QoS is known and written to the bag), with rosbag2's Q
 Each message is written with its receive time (ns, the node's clock: system time, or /clock
 with ``use_sim_time``) and its CDR bytes unchanged (header stamps included).
 
+With system time (a real-time run) the subscriptions are not spun by the executor: a timer
+takes what DDS kept for them every ``take_period_s`` (dh_tracker_common.view.Tap), each
+message stamped with the time DDS received it. No Python thread wakes per message: a
+real-time loop's ~8,000 messages per second cost the recorder a take and a write each,
+where a callback per message (an executor wake-up each) needed more CPU than a loaded
+2-core machine had left and lost most of them. With ``use_sim_time`` each
+message is written from its own callback at the /clock time it came.
+
 Chunks are closed every ``chunk_interval_s`` (or ``chunk_size_bytes``) and handed to the OS:
 a SIGKILL loses at most the open chunk, and ``recover`` rebuilds the bag. SIGINT/SIGTERM
 first drain what the DDS readers hold, then close the bag cleanly (MCAP summary +
@@ -22,6 +30,7 @@ from rclpy.node import Node
 
 from dh_tracker_common.core.validation import ConfigError
 from dh_tracker_common.params import Param, declare
+from dh_tracker_common.view import Tap
 
 from .core import BagError, BagWriter, make_typestore
 from .msg_types import message_class
@@ -55,6 +64,9 @@ RECORDER_PARAMS = (
     Param("fsync", False, "fsync every chunk (survives power loss)", read_only=True),
     Param("max_duration_s", 0.0, "stop and close the bag after this long, s (0: no limit)",
           0.0, 1e7),
+    Param("take_period_s", 0.01,
+          "system time: take what DDS kept for every topic this often, s (the depth must "
+          "cover it)", 0.001, 1.0, read_only=True),
     Param("stats_period_s", 5.0, "log message counts this often, s (0: never)", 0.0, 3600.0),
     Param("subscribe_last", "",
           "subscribe this topic only once every topic of subscribe_last_after is subscribed "
@@ -98,11 +110,16 @@ class Recorder(Node):
         self._sim_time = bool(self.get_parameter("use_sim_time").value)
         self._subs: dict[str, Any] = {}
         self._skipped: set[str] = set()
+        # system time: subscriptions no executor spins, taken by a timer (topic -> channel)
+        self._tap: Tap | None = None if self._sim_time else Tap(self)
+        self._taken: dict[str, int] = {}
         self.received = 0
         self.done = False
         self._started = time.monotonic()
         self.create_timer(v["discovery_period_s"], self._discover)
         self.create_timer(0.05, self._tick)
+        if self._tap is not None:
+            self.create_timer(v["take_period_s"], self.take)
         self._last_stats = time.monotonic()
         self._discover()
         what = ", ".join(sorted(self._wanted)) if self._wanted else "every topic"
@@ -149,20 +166,29 @@ class Recorder(Node):
             return
         writer = self.writer
         clock = self.get_clock()
-        if self._sim_time:
+        qos = recording_qos(offered, self._values["depth"])
+        if self._tap is not None:
+            self._tap.subscribe(cls, topic, raw=True, qos=qos)
+            self._taken[topic] = cid
+            self._subs[topic] = topic
+        else:
             def on_message(data: bytes) -> None:
                 writer.write(cid, clock.now().nanoseconds, data)
                 self.received += 1
-        else:
-            now = time.time_ns
-
-            def on_message(data: bytes) -> None:
-                writer.write(cid, now(), data)
-                self.received += 1
-        qos = recording_qos(offered, self._values["depth"])
-        self._subs[topic] = self.create_subscription(cls, topic, on_message, qos, raw=True)
+            self._subs[topic] = self.create_subscription(cls, topic, on_message, qos, raw=True)
         self.get_logger().info(f"subscribed {topic} ({msgtype}, {qos.reliability.name.lower()},"
                                f" {qos.durability.name.lower()})")
+
+    def take(self) -> None:
+        """System time: write what DDS kept for every topic since the last take."""
+        if self._tap is None or self.writer.closed:
+            return
+        writer = self.writer
+        for topic, cid in self._taken.items():
+            got = self._tap.take_timed(topic)
+            for data, received_ns in got:
+                writer.write(cid, received_ns, data)
+            self.received += len(got)
 
     # -- housekeeping -----------------------------------------------------------------
     def _tick(self) -> None:
@@ -193,7 +219,10 @@ class Recorder(Node):
                                f"({counts})")
 
     def destroy_node(self) -> None:
+        self.take()
         self.close()
+        if self._tap is not None:
+            self._tap.destroy()
         super().destroy_node()
 
 

@@ -124,7 +124,9 @@ class Tap:
     They live on a node of their own (``<name>_tap``, without the process's command-line
     arguments, so a ``__node`` remapping does not clash with the viewer's name) that is
     never added to an executor: a loop message wakes no Python thread. Each subscription
-    keeps the newest ``depth`` samples (best effort, volatile).
+    keeps the newest ``depth`` samples (best effort, volatile, unless ``qos`` says
+    otherwise: a reader that needs every message, a recorder or a supervisor, subscribes
+    reliable with a depth that covers the time between two takes).
     """
 
     def __init__(self, node: Any) -> None:
@@ -136,12 +138,14 @@ class Tap:
                                       start_parameter_services=False)
         self._subs: dict[str, Any] = {}
 
-    def subscribe(self, msg_type: Any, topic: str, depth: int = 1, raw: bool = False) -> None:
+    def subscribe(self, msg_type: Any, topic: str, depth: int = 1, raw: bool = False,
+                  qos: Any = None) -> None:
         """Keep the newest ``depth`` samples of ``topic`` (``raw``: as CDR bytes, taken
-        without deserializing them)."""
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                         reliability=ReliabilityPolicy.BEST_EFFORT,
-                         durability=DurabilityPolicy.VOLATILE)
+        without deserializing them; ``qos``: this profile instead)."""
+        if qos is None:
+            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                             reliability=ReliabilityPolicy.BEST_EFFORT,
+                             durability=DurabilityPolicy.VOLATILE)
         self._subs[topic] = self.node.create_subscription(msg_type, topic, _ignore, qos,
                                                           raw=raw)
 
@@ -155,6 +159,19 @@ class Tap:
                 if got is None:
                     return out
                 out.append(got[0])
+
+    def take_timed(self, topic: str, limit: int = 1 << 30) -> list[tuple[Any, int]]:
+        """At most ``limit`` samples of ``topic``, oldest first, each with the time DDS
+        received it (``received_timestamp``, ns, system clock)."""
+        sub = self._subs[topic]
+        out = []
+        with sub.handle:
+            while len(out) < limit:
+                got = sub.handle.take_message(sub.msg_type, sub.raw)
+                if got is None:
+                    break
+                out.append((got[0], int(got[1]["received_timestamp"])))
+        return out
 
     def newest(self, topic: str) -> Any | None:
         """The newest sample of ``topic`` since the last take, or None."""

@@ -12,7 +12,11 @@ start event) and its start (scan 0's centre: each episode starts with the partic
 scan centre), the same counter-based draws as the instrument's. That saves the instrument
 a 2 kHz publish and the supervisor a second wake-up per scan in real time. It then also
 accounts the scans in batches, every 10 ms (MetricsAccumulator.add_scans: a loss is found
-at most 10 ms later), so the per-scan work is receiving the scan and keeping four numbers.
+at most 10 ms later), and takes photon_scan in the same 10 ms batches from a subscription
+no executor spins (dh_tracker_common.view.Tap, reliable, ``scan_queue_depth`` deep, as CDR
+bytes unpacked by dh_tracker_common.core.cdr): no Python thread wakes per scan, so the
+per-scan work is a take, an unpack and four numbers. In lockstep it takes each scan raw in
+a callback (scans are paired with the ground truth as they come).
 
 The loop's timing (``loop/timing``, from the instrument) gives each episode's deadline
 misses: the result reports those among the tracked scans, the loop's declared delay and
@@ -33,6 +37,7 @@ from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from dh_tracker_common import topics
+from dh_tracker_common.core.cdr import CdrError, PhotonScanView, unpack_photon_scan
 from dh_tracker_common.core.validation import check_range
 from dh_tracker_common.params import (
     CallbackTiming,
@@ -42,6 +47,7 @@ from dh_tracker_common.params import (
     run_node,
     validate_changes,
 )
+from dh_tracker_common.view import Tap
 from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult, LoopTiming, PhotonScan
 
 from .core.metrics import MetricsAccumulator
@@ -113,10 +119,16 @@ class Supervisor(Node):
         self._result_pub = self.create_publisher(EpisodeResult, topics.EPISODE_RESULT,
                                                  topics.EVENTS_QOS)
         self._timing = timing = CallbackTiming.from_env(self.get_name())
-        self.create_subscription(PhotonScan, topics.PHOTON_SCAN,
-                                 timing.wrap("on_scan", self._on_scan),
-                                 queue_qos(int(self._values["scan_queue_depth"])))
         self._truth_from_seed = bool(self._values["truth_from_seed"])
+        scan_qos = queue_qos(int(self._values["scan_queue_depth"]))
+        self._tap: Tap | None = None
+        if self._truth_from_seed:
+            # taken every 10 ms by _account_batches: no wake-up per scan
+            self._tap = Tap(self)
+            self._tap.subscribe(PhotonScan, topics.PHOTON_SCAN, raw=True, qos=scan_qos)
+        else:
+            self.create_subscription(PhotonScan, topics.PHOTON_SCAN,
+                                     timing.wrap("on_scan", self._on_scan), scan_qos, raw=True)
         if not self._truth_from_seed:
             self.create_subscription(PointStamped, topics.GROUND_TRUTH,
                                      timing.wrap("on_truth", self._on_truth), topics.LOOP_QOS)
@@ -184,17 +196,35 @@ class Supervisor(Node):
         self._truth[key] = (p.x * 1e9, p.y * 1e9, p.z * 1e9)
         self._match(key)
 
-    def _on_scan(self, msg: PhotonScan) -> None:
-        stamp, c = msg.header.stamp, msg.centre
-        key = stamp.sec * 1_000_000_000 + stamp.nanosec
-        counts = msg.counts
-        if self._truth_from_seed:
-            self._scan_from_seed(msg.episode_index, msg.scan_index,
-                                 (c.x * 1e9, c.y * 1e9, c.z * 1e9), sum(counts), len(counts))
+    def _unpack(self, data: bytes) -> PhotonScanView | None:
+        try:
+            return unpack_photon_scan(data)
+        except CdrError as error:
+            self.get_logger().error(f"ignoring a malformed photon scan: {error}",
+                                    throttle_duration_sec=1.0)
+            return None
+
+    def _on_scan(self, data: bytes) -> None:
+        msg = self._unpack(data)
+        if msg is None:
             return
+        key = msg.sec * 1_000_000_000 + msg.nanosec
+        cx, cy, cz = msg.centre_m
+        counts = msg.counts
         self._scans[key] = (msg.episode_index, msg.scan_index,
-                            (c.x * 1e9, c.y * 1e9, c.z * 1e9), sum(counts), len(counts))
+                            (cx * 1e9, cy * 1e9, cz * 1e9), sum(counts), len(counts))
         self._match(key)
+
+    def _take_scans(self) -> None:
+        """truth_from_seed: the scans DDS kept since the last take."""
+        assert self._tap is not None
+        for data in self._tap.take(topics.PHOTON_SCAN):
+            msg = self._unpack(data)
+            if msg is not None:
+                cx, cy, cz = msg.centre_m
+                self._scan_from_seed(msg.episode_index, msg.scan_index,
+                                     (cx * 1e9, cy * 1e9, cz * 1e9), sum(msg.counts),
+                                     len(msg.counts))
 
     def _scan_from_seed(self, index: int, scan: int, centre: tuple[float, float, float],
                         total: int, n: int) -> None:
@@ -214,7 +244,9 @@ class Supervisor(Node):
         episode.pending[scan] = ((cx - px, cy - py, cz - pz), total, n)   # type: ignore[assignment]
 
     def _account_batches(self) -> None:
-        """truth_from_seed: account every episode's consecutive pending scans at once."""
+        """truth_from_seed: take the scans that came, then account every episode's
+        consecutive pending scans at once."""
+        self._take_scans()
         for index, episode in list(self._episodes.items()):
             if episode.published or episode.start is None or not episode.pending:
                 continue
@@ -337,6 +369,8 @@ class Supervisor(Node):
 
     def destroy_node(self) -> None:
         self._timing.write(episodes_published=len(self.results))
+        if self._tap is not None:
+            self._tap.destroy()
         super().destroy_node()
 
 
