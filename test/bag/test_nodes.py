@@ -238,3 +238,40 @@ def test_record_a_replay_misses_none_of_the_first_messages(graph_harness, tmp_pa
     assert set(got) == set(want)
     for topic, msgs in want.items():
         assert got[topic] == msgs, (topic, len(got[topic]), len(msgs))
+
+
+def test_realtime_record_holds_every_scan_command_and_state(graph_harness, tmp_path):
+    """A real-time episode recorded with ``graph --record``: the bag holds every scan the
+    instrument published (its own count: scans in the episode less those it dropped,
+    plus the lock-on scans), every command the scans were answered with and every stage
+    state. The episode is shorter than the writers' history (1000 samples), so whatever a
+    recorder starved of CPU missed is repaired before the instrument exits."""
+    from dh_tracker_common.core.cdr import unpack_photon_scan
+
+    g = graph_harness
+    bag = tmp_path / "rt"
+    out = subprocess.run([str(BRINGUP_BIN / "graph"), "--clock-mode", "realtime",
+                          "--duration-s", "0.3", "--seed", "5", "--record", str(bag),
+                          "--timeout-s", "150"],
+                         env=g.env, capture_output=True, text=True, timeout=200)
+    assert out.returncode == 0, out.stderr[-3000:]
+    ended = re.search(r"episode 0 ended after (\d+) scans.*?(\d+) dropped", out.stdout + out.stderr)
+    assert ended, (out.stdout + out.stderr)[-3000:]
+    n_scans, dropped = int(ended.group(1)), int(ended.group(2))
+    with BagReader(bag) as reader:
+        scans = [unpack_photon_scan(m.data) for m in reader.messages(["/photon_scan"])]
+        commands = [m.data[4:12] for m in reader.messages(["/stage/command"])]
+        states = [m.data[4:12] for m in reader.messages(["/stage/state"])]
+    indices = [s.scan_index for s in scans]
+    # every scan of the episode but the dropped ones, once; scan 0 once per lock-on round
+    assert len(set(indices)) == n_scans - dropped, (len(set(indices)), n_scans, dropped)
+    assert len(indices) - len(set(indices)) == indices.count(0) - 1 >= 4
+    scan_stamps = {(s.sec, s.nanosec) for s in scans}
+    command_stamps = {tuple(int.from_bytes(c[i:i + 4], "little", signed=i == 0)
+                            for i in (0, 4)) for c in commands}
+    # each command answers a recorded scan, each state a recorded command (the stage's
+    # first state, published before any command, excepted); the loop's readers keep only
+    # the newest message, so not every scan has a command nor every command a state
+    assert command_stamps and command_stamps <= scan_stamps
+    unanswered = {s for s in states if s not in set(commands)}
+    assert len(unanswered) <= 1, len(unanswered)

@@ -239,7 +239,11 @@ def main(args: list[str] | None = None) -> None:
     from rclpy.exceptions import InvalidParameterValueException, ParameterException
 
     from dh_tracker_common.params import init_ros, make_executor, spin_once_or_stop
+    from dh_tracker_common.realtime import configure_process
 
+    # DH_TRACKER_REALTIME_PRIORITY (graph --record beside a SCHED_FIFO loop): before
+    # rclpy.init, so that the DDS threads inherit it
+    configure_process(name="recorder")
     # SIGINT/SIGTERM set stop.received (a second one raises KeyboardInterrupt: stop
     # draining); rclpy's handlers would shut the context down before the drain.
     _, _, stop = init_ros(args)

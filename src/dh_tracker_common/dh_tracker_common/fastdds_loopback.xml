@@ -52,5 +52,16 @@
         <useBuiltinTransports>false</useBuiltinTransports>
       </rtps>
     </participant>
+    <!-- Reliable repair for a reader that fell behind (a recorder or a supervisor on a busy
+         machine): a reader asks for what it missed only when a heartbeat comes, and Fast
+         DDS's default period is 3 s, by when a keep-last 1000 writer at 2 kHz has long
+         overwritten the samples (a real-time recording lost runs of up to 2,681
+         consecutive scans). Every 20 ms the reader learns what it lacks while the writer
+         still has it. -->
+    <data_writer profile_name="dh_tracker_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod><sec>0</sec><nanosec>20000000</nanosec></heartbeatPeriod>
+      </times>
+    </data_writer>
   </profiles>
 </dds>
