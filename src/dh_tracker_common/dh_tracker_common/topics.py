@@ -11,10 +11,13 @@
 | episode/result         | dh_tracker_msgs/EpisodeResult | supervisor -> (launcher, bags) | EVENTS |
 | tuner/progress         | dh_tracker_msgs/TuningProgress | tuner -> (monitors)           | EVENTS |
 
-LOOP: reliable, keep last 1000, volatile. Lockstep needs every message (a lost scan would
+LOOP: reliable, keep last 20000, volatile. Lockstep needs every message (a lost scan would
 stall the loop until the re-send timeout); on loopback reliability costs little. A reliable
-keep-last writer overwrites samples a slow reader has not acknowledged, so the depth (0.5 s
-at 2 kHz) is what lets a busy subscriber (supervisor, recorder) keep every message. The
+keep-last writer overwrites samples a slow reader has not acknowledged, so the writer's
+depth (10 s at 2 kHz) is what lets a busy subscriber (supervisor, recorder) that fell
+behind get every message repaired: with 1000 (0.5 s) a real-time recording on a loaded
+2-core machine kept a quarter of the scans (its reader got no CPU for longer than that).
+The loop's own readers keep depth 1 (best effort in real time) and are not repaired. The
 lockstep instrument's /clock uses LOOP too (not the customary depth 10, which lost /clock
 samples to a recorder stalled for ~10 ms).
 STATE: reliable, transient local: a node that starts late still gets the current stage
@@ -57,7 +60,7 @@ END_EPISODE_SERVICE = "instrument/end_episode"
 TUNER_PROGRESS = "tuner/progress"
 LOOP_TIMING = "loop/timing"           # LoopTiming batches (instrument, real time)
 
-LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
