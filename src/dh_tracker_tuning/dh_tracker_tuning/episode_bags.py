@@ -68,7 +68,7 @@ _TYPES = {
     "episode_result": "dh_tracker_msgs/msg/EpisodeResult",
 }
 # The QoS the graph's publishers offer (dh_tracker_common.topics LOOP / STATE / EVENTS).
-_LOOP = make_qos(depth=1000)
+_LOOP = make_qos(depth=20000)
 _QOS = {
     "photon_scan": _LOOP, "stage_command": _LOOP, "tracker_estimate": _LOOP,
     "ground_truth": _LOOP,
