@@ -10,18 +10,21 @@ positions cross the wire in metres (nm -> m -> nm, ~1e-7 nm), and the ML filter'
 one-scan path (numba, tracker node) and the fused kernel sum in the same order but form a
 few products differently (~1 ulp). A count can change only if its uniform lies within that
 relative error (~1e-15) of a CDF step: ~1e-15 x 30 points x 2000 scans per episode.
-The episodes are short (1 s) so the test fits a CI run; the graph's episodes start wherever
-the stage is (translation-invariant dynamics), the evaluator's at the origin. A lost episode
+The episodes are short (1 s) and the six graphs run at the same time, so the test fits a CI
+run; the graph's episodes start wherever the stage is (translation-invariant dynamics), the
+evaluator's at the origin. A lost episode
 is ended early (the supervisor's ``end_episode_on_loss``), so the episode boundaries also
 exercise a stage answer still in flight when the next episode starts.
 """
 
 from __future__ import annotations
 
+import subprocess
+
 import numpy as np
 import pytest
 import yaml
-from conftest import GRAPH_YAML, INSTALL
+from conftest import GRAPH_YAML, INSTALL, make_graph
 
 from dh_tracker_common import topics
 from dh_tracker_control.core.tracker import ControllerConfig
@@ -61,12 +64,12 @@ def _params(estimator: str, d: float, theta) -> dict[str, dict]:
     return {"instrument": instrument, "tracker": tracker, "supervisor": supervisor}, base
 
 
-@pytest.mark.parametrize("estimator", ["halves", "ml"])
-@pytest.mark.parametrize("d", [1.0, 5.0, 10.0])
-def test_graph_tracking_times_equal_the_batch_evaluator(graph, estimator, d):
-    import subprocess
-    theta = THETA[(estimator, d)]
-    params, base = _params(estimator, d, theta)
+#: (estimator, D) of every case
+CASES = [(estimator, d) for d in (1.0, 5.0, 10.0) for estimator in ("halves", "ml")]
+
+
+def _start(graph, estimator: str, d: float) -> None:
+    params, _ = _params(estimator, d, THETA[(estimator, d)])
     graph.listen(EpisodeResult, topics.EPISODE_RESULT, topics.EVENTS_QOS)
     overrides = graph.tmp / "agreement.yaml"
     overrides.write_text(yaml.safe_dump({n: {"ros__parameters": p} for n, p in params.items()}))
@@ -76,9 +79,37 @@ def test_graph_tracking_times_equal_the_batch_evaluator(graph, estimator, d):
     log = open(graph.tmp / "single.log", "a")
     graph.procs["single"] = subprocess.Popen(cmd, env=graph.env, stdout=log,
                                              stderr=subprocess.STDOUT)
-    graph.wait_for(lambda: len(graph.received(topics.EPISODE_RESULT)) >= SEEDS, 240,
-                   f"{SEEDS} episode results")
-    results = sorted(graph.received(topics.EPISODE_RESULT), key=lambda m: m.seed)
+
+
+@pytest.fixture(scope="module")
+def episode_results(tmp_path_factory):
+    """The graphs of every case at the same time, each in a domain and a process of its own
+    (a lockstep graph waits on its own messages, not on the clock, so they do not disturb
+    one another): (estimator, D) -> its EpisodeResults, sorted by seed."""
+    graphs = {}
+    try:
+        for estimator, d in CASES:
+            graphs[(estimator, d)] = make_graph(
+                tmp_path_factory.mktemp(f"agreement_{estimator}_d{d:g}"))
+            _start(graphs[(estimator, d)], estimator, d)
+        results = {}
+        for case, graph in graphs.items():
+            graph.wait_for(lambda graph=graph: len(graph.received(topics.EPISODE_RESULT))
+                           >= SEEDS, 600, f"{SEEDS} episode results of {case}")
+            results[case] = sorted(graph.received(topics.EPISODE_RESULT), key=lambda m: m.seed)
+    finally:
+        for graph in graphs.values():
+            graph.close()
+    return results
+
+
+@pytest.mark.xdist_group("agreement")        # one worker runs every case of the shared runs
+@pytest.mark.parametrize("estimator", ["halves", "ml"])
+@pytest.mark.parametrize("d", [1.0, 5.0, 10.0])
+def test_graph_tracking_times_equal_the_batch_evaluator(episode_results, estimator, d):
+    theta = THETA[(estimator, d)]
+    _, base = _params(estimator, d, theta)
+    results = episode_results[(estimator, d)]
     got = np.array([m.tracking_time for m in results[:SEEDS]])
     seeds = np.array([m.seed for m in results[:SEEDS]], dtype=np.uint64)
     assert seeds.tolist() == list(range(FIRST_SEED, FIRST_SEED + SEEDS))
