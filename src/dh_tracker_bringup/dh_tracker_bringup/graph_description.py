@@ -20,10 +20,29 @@ import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-__all__ = ["CLOCK_MODES", "DEFAULT_LAYOUT", "DEFAULT_REALTIME_PRIORITY", "GRAPH", "LAYOUTS",
-           "RECORDER", "NodeSpec", "ProcessSpec", "check_graph_params", "config_dir",
-           "declared_parameters", "params_files", "process_env", "processes",
-           "realtime_priority"]
+__all__ = [
+    "CLOCK_MODES",
+    "DEFAULT_LAYOUT",
+    "DEFAULT_REALTIME_PRIORITY",
+    "FOXGLOVE",
+    "GRAPH",
+    "LAYOUTS",
+    "RECORDER",
+    "VIEWERS",
+    "NodeSpec",
+    "ProcessSpec",
+    "check_graph_params",
+    "config_dir",
+    "declared_parameters",
+    "loop_delay_file",
+    "loop_delay_scans",
+    "params_files",
+    "process_env",
+    "processes",
+    "realtime_priority",
+    "viewer_processes",
+    "viewer_scan_subscribers",
+]
 
 CLOCK_MODES = ("lockstep", "realtime")
 
@@ -88,6 +107,17 @@ def process_env(proc: ProcessSpec, priority: int) -> dict[str, str]:
 #: the optional bag recorder (``graph --record DIR``); not part of the launch file's graph
 RECORDER = NodeSpec("dh_tracker_bag", "recorder", "recorder")
 
+#: the optional live view (``graph --viewer``, launch ``viewer:=true``): off the loop, each
+#: in a process of its own at nice 10, so on a busy machine the loop's processes win the
+#: CPU; the tracker side needs no simulator (it also watches a hardware run)
+VIEWERS = (
+    NodeSpec("dh_tracker_control", "tracker_viewer", "tracker_viewer", nice=10, loop=False),
+    NodeSpec("dh_tracker_sim", "sim_viewer", "sim_viewer", hardware=True, nice=10,
+             loop=False),
+)
+#: the optional Foxglove WebSocket server (``graph --foxglove [PORT]``, launch ``foxglove:=``)
+FOXGLOVE = NodeSpec("dh_tracker_bag", "foxglove", "foxglove", nice=10, loop=False)
+
 
 @dataclass(frozen=True)
 class ProcessSpec:
@@ -144,6 +174,53 @@ LAYOUTS: dict[str, tuple[tuple[str, ...], ...]] = {
 }
 DEFAULT_LAYOUT = "separate"
 
+#: the loop's declared delay m in real time, per layout (the command answering scan k acts
+#: on scan k + 1 + m): the round trip scan -> command -> state, measured on the 2-core
+#: machine (docs/performance.md), takes longer than one period in every layout for a part
+#: of the scans (p50 ~570 us in ``separate``, ~410 us in ``sim_hardware``, p99 ~560 us in
+#: ``single``), so m = 1: the state must arrive within two periods of its scan's due time
+RT_LOOP_DELAY_SCANS = {"separate": 1, "sim_hardware": 1, "tracker_apart": 1, "single": 1}
+
+
+def loop_delay_scans(clock_mode: str, layout: str = DEFAULT_LAYOUT,
+                     requested: str | int | None = None) -> int:
+    """The loop's declared delay m: ``requested`` (an int, or ``auto`` / None / '' for the
+    default: the layout's measured real-time delay in real time, 0 in lockstep: the paper's
+    undelayed loop; lockstep with the real-time m is the real-time episode's twin).
+
+    Raises:
+        ValueError: for a delay below 0 or text that is not a number.
+    """
+    if requested is None or str(requested).strip() in ("", "auto"):
+        return RT_LOOP_DELAY_SCANS.get(layout, 1) if clock_mode == "realtime" else 0
+    value = int(requested)
+    if not 0 <= value <= 10_000:
+        raise ValueError(f"loop_delay_scans = {value}; expected 0 to 10000 scans")
+    return value
+
+
+def loop_delay_file(m: int, directory: str | None = None) -> str:
+    """A params file setting ``loop_delay_scans`` to m for the instrument (which measures
+    by it) and the tracker (whose ml command predicts by it), written once, in the temporary
+    folder unless ``directory``; the same path for the same m."""
+    import tempfile
+
+    directory = directory or tempfile.gettempdir()
+    path = os.path.join(directory, f"dh_tracker_loop_delay_{int(m)}.yaml")
+    text = "".join(f"{node}:\n  ros__parameters:\n    loop_delay_scans: {int(m)}\n"
+                   for node in ("instrument", "tracker"))
+    try:
+        with open(path) as f:
+            if f.read() == text:
+                return path
+    except OSError:
+        pass
+    tmp = f"{path}.{os.getpid()}"
+    with open(tmp, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+    return path
+
 
 def processes(layout: str = DEFAULT_LAYOUT, sim_hardware: bool = True) -> list[ProcessSpec]:
     """The processes of a layout; without ``sim_hardware`` the hardware nodes are left out.
@@ -159,6 +236,18 @@ def processes(layout: str = DEFAULT_LAYOUT, sim_hardware: bool = True) -> list[P
         if nodes:
             out.append(ProcessSpec(nodes))
     return out
+
+
+def viewer_processes(sim_hardware: bool = True) -> list[ProcessSpec]:
+    """The viewers' processes: one per viewer, the ground-truth side only with the
+    simulated hardware."""
+    return [ProcessSpec((n,)) for n in VIEWERS if sim_hardware or not n.hardware]
+
+
+def viewer_scan_subscribers(sim_hardware: bool = True) -> int:
+    """photon_scan subscriptions the viewers add: the instrument's ``min_scan_subscribers``
+    grows by this much, so that it still waits for the tracker and the supervisor."""
+    return len(viewer_processes(sim_hardware))
 
 
 def config_dir() -> str:
@@ -191,7 +280,10 @@ def declared_parameters(spec: NodeSpec) -> set[str]:
               "stage": ("dh_tracker_sim.stage_node", "STAGE_PARAMS"),
               "tracker": ("dh_tracker_control.tracker_node", "TRACKER_PARAMS"),
               "supervisor": ("dh_tracker_sim.supervisor_node", "SUPERVISOR_PARAMS"),
-              "recorder": ("dh_tracker_bag.recorder_node", "RECORDER_PARAMS")}
+              "recorder": ("dh_tracker_bag.recorder_node", "RECORDER_PARAMS"),
+              "tracker_viewer": ("dh_tracker_control.viewer_node", "VIEWER_PARAMS"),
+              "sim_viewer": ("dh_tracker_sim.viewer_node", "SIM_VIEWER_PARAMS"),
+              "foxglove": ("dh_tracker_bag.foxglove_node", "FOXGLOVE_PARAMS")}
     module, table = tables[spec.name]
     names = {p.name for p in getattr(importlib.import_module(module), table)}
     return names | {"use_sim_time", "start_type_description_service"}
