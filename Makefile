@@ -70,7 +70,7 @@ test: build
 
 # No DDS, no colcon build: the numerics and the package layout, for the edit loop.
 test-core: venv
-	. ./env.sh && $(PYTEST) test/core test/layout
+	. ./env.sh && $(PYTEST) -n $(TEST_WORKERS) test/core test/layout
 
 # The graph in lockstep: a 10 s episode at D = 1 um^2/s, then its summary.
 run: build

@@ -40,7 +40,7 @@ if "PYTEST_XDIST_WORKER" in os.environ:
     os.environ["ROS_DOMAIN_ID"] = str(_first + _span - 1)
 
 #: test files whose every test is a real-time one (marked ``realtime``)
-REALTIME_FILES = ("test/graph/test_realtime.py",)
+REALTIME_FILES = ("test/graph/test_realtime.py", "test/graph/test_twin.py")
 
 
 def pytest_collection_modifyitems(config, items):
