@@ -38,3 +38,28 @@ def test_the_instrument_exits_only_after_the_supervisor_reported(graph):
     results = graph.received(topics.EPISODE_RESULT)
     assert [(r.episode_index, r.seed) for r in results] == [(0, 3)]
     assert "exiting without it" not in graph.log("instrument")
+
+
+def test_a_second_signal_during_the_clean_up_still_exits_with_status_0(graph):
+    """`ros2 launch` on Ctrl-C: SIGINT to every process, SIGTERM 5 s later to those still
+    running. Here the tracker is still in its clean-up (waiting for a stage that does not
+    acknowledge its last commands) when the SIGTERM comes: it exits 0, no traceback."""
+    for name in ("stage", "tracker", "supervisor"):
+        graph.start(name)
+    graph.start("instrument", episode_duration_s=1000.0)
+    graph.wait_for(lambda: "episode 0 started" in graph.log("instrument"), 60,
+                   "the episode's start")
+    stage, tracker = graph.procs["stage"], graph.procs["tracker"]
+    stage.send_signal(signal.SIGSTOP)
+    try:
+        time.sleep(1.0)            # the instrument re-sends its scan, the tracker answers it
+        tracker.send_signal(signal.SIGINT)
+        time.sleep(1.0)            # the tracker waits for the stopped stage's acknowledgements
+        tracker.send_signal(signal.SIGTERM)
+        tracker.wait(30)
+    finally:
+        stage.send_signal(signal.SIGCONT)
+    graph.stop()
+    for name, proc in graph.procs.items():
+        assert proc.returncode == 0, (name, proc.returncode, graph.log(name)[-2000:])
+        assert "Traceback" not in graph.log(name), graph.log(name)[-2000:]

@@ -212,7 +212,8 @@ def main(args: list[str] | None = None) -> None:
     from dh_tracker_common.params import init_ros, make_executor, spin_once_or_stop
 
     # SIGINT/SIGTERM set stop.received (a second one raises KeyboardInterrupt: stop
-    # draining); rclpy's handlers would shut the context down before the drain.
+    # draining, but not closing the bag); rclpy's handlers would shut the context down
+    # before the drain.
     _, _, stop = init_ros(args)
     node = None
     try:
@@ -237,9 +238,11 @@ def main(args: list[str] | None = None) -> None:
         print(f"invalid parameters: {error}", file=sys.stderr, flush=True)
         raise SystemExit(2) from None
     finally:
+        stop.cleaning_up()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        stop.ignore()
 
 
 if __name__ == "__main__":

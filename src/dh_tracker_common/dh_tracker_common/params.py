@@ -310,20 +310,46 @@ class StopSignals:
     rclpy's own handler shuts the context down under running callbacks (``failed to create
     timer: the given context is not valid``, ``publisher's context is invalid``) and raises
     KeyboardInterrupt inside them (``[FATAL] Exception in 'timers' callback`` from the
-    EventsExecutor). With this, a spin loop checks :attr:`received` and ends cleanly; a
-    second signal raises KeyboardInterrupt (to abandon a slow clean-up)."""
+    EventsExecutor). With this, a spin loop checks :attr:`received` and ends cleanly.
+
+    A further signal raises KeyboardInterrupt while the process still spins (to abandon
+    a slow loop or drain), but not once :meth:`cleaning_up` was called: it then only counts
+    in :attr:`repeated`, which ends the clean-up's waits early. ``ros2 launch`` sends
+    SIGTERM 5 s after the Ctrl-C (SIGINT to its process group) to every process still
+    running; a KeyboardInterrupt raised by it in the middle of the clean-up ended a node
+    that was slow to exit (a niced supervisor on a busy machine) with exit code -2.
+    :meth:`ignore` ignores both signals for the rest of the process's exit (the
+    interpreter's finalization restores the default actions, which end the process with
+    -2 or -15)."""
 
     def __init__(self) -> None:
         import signal
 
         self.received = 0
+        self.repeated = 0
+        self._interrupt = True
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._on_signal)
 
     def _on_signal(self, signum: int, _frame: object) -> None:
         if self.received:
-            raise KeyboardInterrupt
+            self.repeated += 1
+            if self._interrupt:
+                raise KeyboardInterrupt
+            return
         self.received = signum
+
+    def cleaning_up(self) -> None:
+        """From now on a further signal ends the clean-up's waits instead of raising."""
+        self._interrupt = False
+
+    @staticmethod
+    def ignore() -> None:
+        """Ignore SIGINT and SIGTERM from now on: the process is exiting."""
+        import signal
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
 
 
 def init_ros(args: Sequence[str] | None) -> tuple[list[str], list[Any], StopSignals]:
@@ -462,30 +488,45 @@ def run_nodes(nodes: Sequence[tuple[Callable[[], Node], Callable[[Node], bool] |
         print(f"invalid parameters: {error}", file=sys.stderr, flush=True)
         raise SystemExit(2) from None
     finally:
-        wait_for_acks(created)
+        stop.cleaning_up()
+        wait_for_acks(created, stop=stop)
         for node in reversed(created):
             node.destroy_node()
         rclpy.try_shutdown()
+        stop.ignore()
 
 
 #: a stopping node waits at most this long for its reliable subscribers' acknowledgements, s
 ACK_TIMEOUT_S = 2.0
 
 
-def wait_for_acks(nodes: Sequence[Node], timeout_s: float = ACK_TIMEOUT_S) -> bool:
+#: the acknowledgement wait checks for a further stop signal this often, s
+ACK_POLL_S = 0.1
+
+
+def wait_for_acks(nodes: Sequence[Node], timeout_s: float = ACK_TIMEOUT_S,
+                  stop: StopSignals | None = None) -> bool:
     """Wait until every reliable subscriber has acknowledged what ``nodes`` published (at
-    most ``timeout_s`` in all): messages a subscriber has not received when the process
-    exits are lost (a busy recorder lost the last commands of a stopped tracker). True if
-    everything was acknowledged."""
+    most ``timeout_s`` in all, and no longer once ``stop`` has seen a further signal):
+    messages a subscriber has not received when the process exits are lost (a busy
+    recorder lost the last commands of a stopped tracker). True if everything was
+    acknowledged."""
     from rclpy.duration import Duration
 
     deadline = time.monotonic() + timeout_s
-    done = True
+    repeated = stop.repeated if stop is not None else 0
     for node in nodes:
         for pub in list(node.publishers):
-            left = max(0.0, deadline - time.monotonic())
-            try:
-                done = pub.wait_for_all_acked(Duration(seconds=left)) and done
-            except Exception:   # a context already shut down: nothing to wait for
-                return False
-    return done
+            while True:
+                if stop is not None and stop.repeated != repeated:
+                    return False
+                left = deadline - time.monotonic()
+                try:
+                    if pub.wait_for_all_acked(Duration(seconds=max(0.0, min(left,
+                                                                            ACK_POLL_S)))):
+                        break
+                except Exception:   # a context already shut down: nothing to wait for
+                    return False
+                if left <= ACK_POLL_S:
+                    return False
+    return True
