@@ -10,8 +10,9 @@ files, one process per node or grouped in containers as the layout says
 stage are left out, for real drivers that provide photon_scan and stage/state.
 
 Like the ``graph`` command, the launch ends when the process holding the instrument exits
-(it does after its last episode with ``shutdown_when_done``, the default): an OnProcessExit
-handler emits launch's Shutdown event, which stops the other nodes with SIGINT. The params
+(it does after its last episode with ``shutdown_when_done``, the default, once the
+supervisor has published that episode's result): an OnProcessExit handler emits launch's
+Shutdown event, which stops the other nodes with SIGINT. The params
 files are checked first: a YAML error or a parameter a node does not declare stops the
 launch with one line naming the file, line and the closest declared name.
 
