@@ -242,7 +242,7 @@ def main(args: list[str] | None = None) -> None:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-        stop.ignore()
+        stop.exiting()
 
 
 if __name__ == "__main__":

@@ -318,9 +318,10 @@ class StopSignals:
     SIGTERM 5 s after the Ctrl-C (SIGINT to its process group) to every process still
     running; a KeyboardInterrupt raised by it in the middle of the clean-up ended a node
     that was slow to exit (a niced supervisor on a busy machine) with exit code -2.
-    :meth:`ignore` ignores both signals for the rest of the process's exit (the
-    interpreter's finalization restores the default actions, which end the process with
-    -2 or -15)."""
+    :meth:`exiting` then ignores a further SIGINT for the rest of the process's exit (the
+    interpreter's finalization restores its default action, which would end a clean run
+    with -2) and gives SIGTERM its default action back: a process that hangs in its exit
+    is still ended by it."""
 
     def __init__(self) -> None:
         import signal
@@ -344,12 +345,12 @@ class StopSignals:
         self._interrupt = False
 
     @staticmethod
-    def ignore() -> None:
-        """Ignore SIGINT and SIGTERM from now on: the process is exiting."""
+    def exiting() -> None:
+        """The process is exiting: ignore SIGINT, SIGTERM ends it (its default action)."""
         import signal
 
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def init_ros(args: Sequence[str] | None) -> tuple[list[str], list[Any], StopSignals]:
@@ -493,7 +494,7 @@ def run_nodes(nodes: Sequence[tuple[Callable[[], Node], Callable[[Node], bool] |
         for node in reversed(created):
             node.destroy_node()
         rclpy.try_shutdown()
-        stop.ignore()
+        stop.exiting()
 
 
 #: a stopping node waits at most this long for its reliable subscribers' acknowledgements, s
