@@ -1,7 +1,8 @@
 """ros2 launch dh_tracker_bringup tracker.launch.py [clock_mode:=realtime] [use_sim_hardware:=false]
                                                     [layout:=sim_hardware] [params_file:=FILE]
                                                     [realtime_priority:=80]
-                                                    [loop_delay_scans:=1]
+                                                    [loop_delay_scans:=1] [estimator:=ml]
+                                                    [diffusion_um2_per_s:=5]
                                                     [viewer:=true] [foxglove_port:=8765]
 
 Starts the nodes of dh_tracker_bringup.graph_description.GRAPH with the installed params
@@ -20,7 +21,8 @@ realtime_priority is the SCHED_FIFO priority of the loop's processes (auto: 80 i
 time, 0 in lockstep; 0: normal scheduling; one warning and normal scheduling where the
 system does not permit it). loop_delay_scans is the loop's declared delay m (the command
 answering scan k acts on scan k + 1 + m; auto: the layout's measured delay in real time,
-0 in lockstep), as ``graph --loop-delay-scans``.
+0 in lockstep), as ``graph --loop-delay-scans``; estimator and diffusion_um2_per_s as
+``graph --estimator`` and ``--diffusion-um2-per-s`` (the same params files).
 
 viewer:=true also starts the live view (tracker_viewer, and sim_viewer with the simulated
 hardware: visualization_msgs/MarkerArray on viewer/*, each in its own process at nice 10,
@@ -44,12 +46,11 @@ from dh_tracker_bringup.graph_description import (
     LAYOUTS,
     ProcessSpec,
     check_graph_params,
-    loop_delay_file,
-    loop_delay_scans,
     params_files,
     process_env,
     processes,
     realtime_priority,
+    selection_files,
     viewer_processes,
     viewer_scan_subscribers,
 )
@@ -67,8 +68,11 @@ def _nodes(context):
     sim = LaunchConfiguration("use_sim_hardware").perform(context).lower() in ("true", "1")
     extra = LaunchConfiguration("params_file").perform(context)
     layout = LaunchConfiguration("layout").perform(context)
-    delay = loop_delay_scans(mode, layout, LaunchConfiguration("loop_delay_scans").perform(context))
-    files = params_files(mode) + [loop_delay_file(delay)] + ([extra] if extra else [])
+    d = LaunchConfiguration("diffusion_um2_per_s").perform(context).strip()
+    files = params_files(mode) + selection_files(
+        mode, layout, loop_delay=LaunchConfiguration("loop_delay_scans").perform(context),
+        estimator=LaunchConfiguration("estimator").perform(context),
+        diffusion_um2_per_s=float(d) if d else None) + ([extra] if extra else [])
     procs = processes(layout, sim_hardware=sim)
     files, view_procs = _live_view(context, sim, files)
     problem = check_graph_params(files, [n for p in procs + view_procs for n in p.nodes])
@@ -135,6 +139,12 @@ def generate_launch_description():
         DeclareLaunchArgument("loop_delay_scans", default_value="auto",
                               description="the loop's declared delay m, scans (auto: the "
                                           "layout's measured delay in realtime, 0 in lockstep)"),
+        DeclareLaunchArgument("estimator", default_value="auto",
+                              description="halves (the paper's), ml, or auto (ml in realtime, "
+                                          "halves in lockstep); tuned settings where shipped"),
+        DeclareLaunchArgument("diffusion_um2_per_s", default_value="",
+                              description="D, um^2/s (empty: the params files'); picks the "
+                                          "tuned settings of the nearest shipped D"),
         DeclareLaunchArgument("viewer", default_value="false",
                               description="also start the live view (viewer/* markers)"),
         DeclareLaunchArgument("foxglove_port", default_value="",

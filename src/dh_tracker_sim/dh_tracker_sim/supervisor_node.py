@@ -12,7 +12,11 @@ start event) and its start (scan 0's centre: each episode starts with the partic
 scan centre), the same counter-based draws as the instrument's. That saves the instrument
 a 2 kHz publish and the supervisor a second wake-up per scan in real time. It then also
 accounts the scans in batches, every 10 ms (MetricsAccumulator.add_scans: a loss is found
-at most 10 ms later), so the per-scan work is receiving the scan and keeping four numbers.
+at most 10 ms later), and takes photon_scan in the same 10 ms batches from a subscription
+no executor spins (dh_tracker_common.view.Tap, reliable, ``scan_queue_depth`` deep, as CDR
+bytes unpacked by dh_tracker_common.core.cdr): no Python thread wakes per scan, so the
+per-scan work is a take, an unpack and four numbers. In lockstep it takes each scan raw in
+a callback (scans are paired with the ground truth as they come).
 
 The loop's timing (``loop/timing``, from the instrument) gives each episode's deadline
 misses: the result reports those among the tracked scans, the loop's declared delay and
@@ -24,6 +28,7 @@ and reported in one warning per episode.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -33,6 +38,7 @@ from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from dh_tracker_common import topics
+from dh_tracker_common.core.cdr import CdrError, PhotonScanView, unpack_photon_scan
 from dh_tracker_common.core.validation import check_range
 from dh_tracker_common.params import (
     CallbackTiming,
@@ -42,6 +48,7 @@ from dh_tracker_common.params import (
     run_node,
     validate_changes,
 )
+from dh_tracker_common.view import Tap
 from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult, LoopTiming, PhotonScan
 
 from .core.metrics import MetricsAccumulator
@@ -95,6 +102,11 @@ class _Episode:
     deadline_missed: list[int] = field(default_factory=list)
     loop_delay_scans: int = 0
     max_lateness_s: float = 0.0
+    #: loop/timing: scans 0 .. timed_through - 1 have their timing here
+    timed_through: int = 0
+    #: the result waiting for the timing of its tracked scans: (result, tracked scans,
+    #: steady ns when it was made)
+    waiting_result: Any = None
 
 
 
@@ -103,6 +115,8 @@ class Supervisor(Node):
 
     #: scans buffered behind a missing one before the gap is skipped
     MAX_PENDING = 200
+    #: a result waits at most this long for the loop/timing of its tracked scans, s
+    TIMING_WAIT_S = 0.5
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("supervisor", **kwargs)
@@ -113,10 +127,16 @@ class Supervisor(Node):
         self._result_pub = self.create_publisher(EpisodeResult, topics.EPISODE_RESULT,
                                                  topics.EVENTS_QOS)
         self._timing = timing = CallbackTiming.from_env(self.get_name())
-        self.create_subscription(PhotonScan, topics.PHOTON_SCAN,
-                                 timing.wrap("on_scan", self._on_scan),
-                                 queue_qos(int(self._values["scan_queue_depth"])))
         self._truth_from_seed = bool(self._values["truth_from_seed"])
+        scan_qos = queue_qos(int(self._values["scan_queue_depth"]))
+        self._tap: Tap | None = None
+        if self._truth_from_seed:
+            # taken every 10 ms by _account_batches: no wake-up per scan
+            self._tap = Tap(self)
+            self._tap.subscribe(PhotonScan, topics.PHOTON_SCAN, raw=True, qos=scan_qos)
+        else:
+            self.create_subscription(PhotonScan, topics.PHOTON_SCAN,
+                                     timing.wrap("on_scan", self._on_scan), scan_qos, raw=True)
         if not self._truth_from_seed:
             self.create_subscription(PointStamped, topics.GROUND_TRUTH,
                                      timing.wrap("on_truth", self._on_truth), topics.LOOP_QOS)
@@ -162,6 +182,9 @@ class Supervisor(Node):
                 episode.deadline_missed.append(first + i)
                 if slack < 0.0:
                     episode.max_lateness_s = max(episode.max_lateness_s, -float(slack))
+        episode.timed_through = max(episode.timed_through, first + len(msg.deadline_missed))
+        if episode.waiting_result is not None:
+            self._send_when_timed(episode, retry=False)
 
     def _finish(self, index: int, timer: Any) -> None:
         timer.cancel()
@@ -184,17 +207,35 @@ class Supervisor(Node):
         self._truth[key] = (p.x * 1e9, p.y * 1e9, p.z * 1e9)
         self._match(key)
 
-    def _on_scan(self, msg: PhotonScan) -> None:
-        stamp, c = msg.header.stamp, msg.centre
-        key = stamp.sec * 1_000_000_000 + stamp.nanosec
-        counts = msg.counts
-        if self._truth_from_seed:
-            self._scan_from_seed(msg.episode_index, msg.scan_index,
-                                 (c.x * 1e9, c.y * 1e9, c.z * 1e9), sum(counts), len(counts))
+    def _unpack(self, data: bytes) -> PhotonScanView | None:
+        try:
+            return unpack_photon_scan(data)
+        except CdrError as error:
+            self.get_logger().error(f"ignoring a malformed photon scan: {error}",
+                                    throttle_duration_sec=1.0)
+            return None
+
+    def _on_scan(self, data: bytes) -> None:
+        msg = self._unpack(data)
+        if msg is None:
             return
+        key = msg.sec * 1_000_000_000 + msg.nanosec
+        cx, cy, cz = msg.centre_m
+        counts = msg.counts
         self._scans[key] = (msg.episode_index, msg.scan_index,
-                            (c.x * 1e9, c.y * 1e9, c.z * 1e9), sum(counts), len(counts))
+                            (cx * 1e9, cy * 1e9, cz * 1e9), sum(counts), len(counts))
         self._match(key)
+
+    def _take_scans(self) -> None:
+        """truth_from_seed: the scans DDS kept since the last take."""
+        assert self._tap is not None
+        for data in self._tap.take(topics.PHOTON_SCAN):
+            msg = self._unpack(data)
+            if msg is not None:
+                cx, cy, cz = msg.centre_m
+                self._scan_from_seed(msg.episode_index, msg.scan_index,
+                                     (cx * 1e9, cy * 1e9, cz * 1e9), sum(msg.counts),
+                                     len(msg.counts))
 
     def _scan_from_seed(self, index: int, scan: int, centre: tuple[float, float, float],
                         total: int, n: int) -> None:
@@ -214,13 +255,17 @@ class Supervisor(Node):
         episode.pending[scan] = ((cx - px, cy - py, cz - pz), total, n)   # type: ignore[assignment]
 
     def _account_batches(self) -> None:
-        """truth_from_seed: account every episode's consecutive pending scans at once."""
+        """truth_from_seed: take the scans that came, then account every episode's
+        consecutive pending scans at once."""
+        self._take_scans()
         for index, episode in list(self._episodes.items()):
             if episode.published or episode.start is None or not episode.pending:
                 continue
             if len(episode.pending) > self.MAX_PENDING and episode.next_scan not in \
                     episode.pending:
                 self._advance(index)             # reports and skips the gap
+                if episode.published:            # (it may have found the loss)
+                    continue
             errors, totals = [], []
             while episode.next_scan in episode.pending:
                 error, total, episode.n_points = episode.pending.pop(episode.next_scan)
@@ -320,12 +365,25 @@ class Supervisor(Node):
             error_xy=_nan_m(m.error_xy_nm[0]), error_xyz=_nan_m(m.error_xyz_nm[0]),
             mae=[_nan_m(v) for v in m.mae_nm[0]],
             mean_counts_per_scan=float(m.mean_counts_per_scan[0]),
-            count_rate=float(m.count_rate_kcps[0]) * 1e3,
-            loop_delay_scans=state.loop_delay_scans,
-            deadline_misses=sum(1 for k in state.deadline_missed
-                                if k < int(m.tracked_scans[0])),
-            max_lateness=state.max_lateness_s)
+            count_rate=float(m.count_rate_kcps[0]) * 1e3)
         result.header.stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
+        # The deadline misses of the tracked scans: their loop/timing batches (every 10 ms)
+        # may come after the loss was found; wait for them at most TIMING_WAIT_S.
+        state.waiting_result = (result, int(m.tracked_scans[0]), time.monotonic_ns())
+        self._send_when_timed(state)
+
+    def _send_when_timed(self, state: _Episode, retry: bool = True) -> None:
+        result, tracked, made_ns = state.waiting_result
+        if state.timed_through < tracked and \
+                time.monotonic_ns() - made_ns < self.TIMING_WAIT_S * 1e9:
+            if retry and self.context.ok():
+                timer = self.create_timer(0.02, lambda: self._retry_send(state, timer))
+            return
+        state.waiting_result = None
+        result.loop_delay_scans = state.loop_delay_scans
+        result.deadline_misses = sum(1 for k in state.deadline_missed if k < tracked)
+        result.max_lateness = state.max_lateness_s
+        episode = state.start
         self._result_pub.publish(result)
         self.results.append(result)
         self.get_logger().info(
@@ -335,8 +393,16 @@ class Supervisor(Node):
             f"{result.deadline_misses} deadline misses (loop delay {result.loop_delay_scans} "
             f"scans)")
 
+    def _retry_send(self, state: _Episode, timer: Any) -> None:
+        timer.cancel()
+        self.destroy_timer(timer)
+        if state.waiting_result is not None:
+            self._send_when_timed(state)
+
     def destroy_node(self) -> None:
         self._timing.write(episodes_published=len(self.results))
+        if self._tap is not None:
+            self._tap.destroy()
         super().destroy_node()
 
 
