@@ -245,7 +245,8 @@ def main(args: list[str] | None = None) -> None:
     # rclpy.init, so that the DDS threads inherit it
     configure_process(name="recorder")
     # SIGINT/SIGTERM set stop.received (a second one raises KeyboardInterrupt: stop
-    # draining); rclpy's handlers would shut the context down before the drain.
+    # draining, but not closing the bag); rclpy's handlers would shut the context down
+    # before the drain.
     _, _, stop = init_ros(args)
     node = None
     try:
@@ -270,9 +271,11 @@ def main(args: list[str] | None = None) -> None:
         print(f"invalid parameters: {error}", file=sys.stderr, flush=True)
         raise SystemExit(2) from None
     finally:
+        stop.cleaning_up()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        stop.exiting()
 
 
 if __name__ == "__main__":
