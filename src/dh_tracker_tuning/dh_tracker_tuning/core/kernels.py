@@ -153,6 +153,22 @@ def _stage_step(sx, sy, sz, cx, cy, cz, travel_xy, travel_z, ideal, lag_xy, lag_
     return sx + lag_xy * (tx - sx), sy + lag_xy * (ty - sy), sz + lag_z * (tz - sz)
 
 
+@numba.njit(cache=True, inline="always")
+def _delayed_stage_step(hist, ring, delay, k, lx, ly, lz, cx, cy, cz, travel_xy, travel_z,
+                        ideal, lag_xy, lag_z):
+    """The stage with a loop delay of `delay` scans: (lx, ly, lz), where the commands so far
+    have put it, steps on to command (cx, cy, cz) and is kept in the ring `hist` (rows
+    indexed modulo `ring`); scan k + 1 is measured at the position `delay` scans older
+    (never before scan 1's). Returns the new (lx, ly, lz) and that measured position."""
+    lx, ly, lz = _stage_step(lx, ly, lz, cx, cy, cz, travel_xy, travel_z, ideal, lag_xy, lag_z)
+    j = k + 1
+    hist[j % ring, 0] = lx
+    hist[j % ring, 1] = ly
+    hist[j % ring, 2] = lz
+    src = max(1, j - delay) % ring
+    return lx, ly, lz, hist[src, 0], hist[src, 1], hist[src, 2]
+
+
 @numba.njit(cache=True, nogil=True)
 def _run_row(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
              table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation,
@@ -244,16 +260,9 @@ def _run_row(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_
             sx, sy, sz = _stage_step(sx, sy, sz, cx, cy, cz, travel_xy, travel_z, ideal,
                                      lag_xy, lag_z)
         else:
-            lx, ly, lz = _stage_step(lx, ly, lz, cx, cy, cz, travel_xy, travel_z, ideal,
-                                     lag_xy, lag_z)
-            j = k + 1
-            hist[j % ring, 0] = lx
-            hist[j % ring, 1] = ly
-            hist[j % ring, 2] = lz
-            src = max(1, j - delay) % ring
-            sx = hist[src, 0]
-            sy = hist[src, 1]
-            sz = hist[src, 2]
+            lx, ly, lz, sx, sy, sz = _delayed_stage_step(
+                hist, ring, delay, k, lx, ly, lz, cx, cy, cz, travel_xy, travel_z, ideal,
+                lag_xy, lag_z)
     tracked_out[b] = tracked
     alive_out[b] = alive
     sums_out[b, :] = acc
@@ -429,16 +438,9 @@ def _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, si
             sx, sy, sz = _stage_step(sx, sy, sz, cx, cy, cz, travel_xy, travel_z, ideal,
                                      lag_xy, lag_z)
         else:
-            lx, ly, lz = _stage_step(lx, ly, lz, cx, cy, cz, travel_xy, travel_z, ideal,
-                                     lag_xy, lag_z)
-            j = k + 1
-            hist[j % ring, 0] = lx
-            hist[j % ring, 1] = ly
-            hist[j % ring, 2] = lz
-            src = max(1, j - delay) % ring
-            sx = hist[src, 0]
-            sy = hist[src, 1]
-            sz = hist[src, 2]
+            lx, ly, lz, sx, sy, sz = _delayed_stage_step(
+                hist, ring, delay, k, lx, ly, lz, cx, cy, cz, travel_xy, travel_z, ideal,
+                lag_xy, lag_z)
     tracked_out[b] = tracked
     alive_out[b] = alive
     sums_out[b, :] = acc

@@ -99,6 +99,13 @@ def fig5(rows: Sequence[dict[str, Any]], estimator: str, path: str | Path,
     return path
 
 
+
+def _mean_t(rows: Sequence[dict[str, Any]]) -> tuple[np.ndarray, ...]:
+    """D, mean T and its 95 % interval (low, high) of result rows, as arrays."""
+    return tuple(np.array([r[key] for r in rows])
+                 for key in ("D", "mean_T_s", "mean_T_low_s", "mean_T_high_s"))
+
+
 def fig_compare(rows: Sequence[dict[str, Any]], path: str | Path, title: str = "") -> Path:
     """Mean T vs D of both estimators with intervals, the CRB loop and the Brownian floor,
     and the budget (C-bar) of each."""
@@ -108,10 +115,7 @@ def fig_compare(rows: Sequence[dict[str, Any]], path: str | Path, title: str = "
         rs = _rows(rows, est)
         if not rs:
             continue
-        d = np.array([r["D"] for r in rs])
-        mean = np.array([r["mean_T_s"] for r in rs])
-        lo = np.array([r["mean_T_low_s"] for r in rs])
-        hi = np.array([r["mean_T_high_s"] for r in rs])
+        d, mean, lo, hi = _mean_t(rs)
         ax[0].errorbar(d, mean, yerr=[mean - lo, hi - mean], fmt="o-", capsize=3,
                        color=_COLOR[est], label=_LABEL[est])
         ax[0].plot(d, [r["crb_loop_mean_T_s"] for r in rs], ":", color=_COLOR[est],
@@ -287,10 +291,7 @@ def fig_delay(results: Sequence[tuple[int, Sequence[dict[str, Any]]]], path: str
             rs = _rows(rows, est)
             if not rs:
                 continue
-            d = np.array([r["D"] for r in rs])
-            mean = np.array([r["mean_T_s"] for r in rs])
-            lo = np.array([r["mean_T_low_s"] for r in rs])
-            hi = np.array([r["mean_T_high_s"] for r in rs])
+            d, mean, lo, hi = _mean_t(rs)
             a.errorbar(d, mean, yerr=[mean - lo, hi - mean], fmt=styles[i % len(styles)],
                        capsize=3, color=_COLOR[est], label=f"{_LABEL[est]}, m = {m}")
     a.set_yscale("log")
