@@ -54,8 +54,10 @@ from benchlib import ROOT, cpu_seconds, default_out
 from dh_tracker_bringup.graph import process_command, stop_processes
 from dh_tracker_bringup.graph_description import (
     LAYOUTS,
+    params_files,
     process_env,
     processes,
+    selection_files,
     viewer_processes,
     viewer_scan_subscribers,
 )
@@ -128,9 +130,11 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
     env = dict(os.environ, ROS_DOMAIN_ID=os.environ.get("DH_BENCH_DOMAIN", "91"),
                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", DH_TRACKER_EXECUTOR=executor,
                DH_TRACKER_PROFILE=str(profile), PYTHONUNBUFFERED="1")
-    files = [str(ROOT / "config/graph.yaml")]
-    if mode == "realtime":
-        files.append(str(ROOT / "config/realtime.yaml"))
+    # the params files the graph command loads for this clock mode, layout and D (the
+    # loop's declared delay, the estimator and its tuned settings), so that the benchmark
+    # runs what the plain command runs
+    files = params_files(mode, str(ROOT / "config")) + selection_files(
+        mode, layout, diffusion_um2_per_s=diffusion, directory=str(ROOT / "config"))
     override = tmp / f"{tag}.yaml"
     # The whole episode is timed even if the particle is lost (the result still says so).
     params = {
