@@ -154,6 +154,15 @@ def _stage_step(sx, sy, sz, cx, cy, cz, travel_xy, travel_z, ideal, lag_xy, lag_
 
 
 @numba.njit(cache=True, inline="always")
+def _delay_ring_start(hist, delay, sx, sy, sz):
+    """The delay ring at an episode's start: the stage (sx, sy, sz) as the position of scan
+    0; returns the ring's length (delay + 1) and the stage's newest commanded position."""
+    hist[0, 0] = sx
+    hist[0, 1] = sy
+    hist[0, 2] = sz
+    return delay + 1, sx, sy, sz
+
+@numba.njit(cache=True, inline="always")
 def _delayed_stage_step(hist, ring, delay, k, lx, ly, lz, cx, cy, cz, travel_xy, travel_z,
                         ideal, lag_xy, lag_z):
     """The stage with a loop delay of `delay` scans: (lx, ly, lz), where the commands so far
@@ -198,13 +207,7 @@ def _run_row(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_
     # A loop delay of m scans: scan j is measured at the stage commanded from scan
     # max(0, j - 1 - m) (hist: the last m + 1 commanded positions, a ring); (lx, ly, lz):
     # the stage's newest commanded position, which it steps from.
-    ring = delay + 1
-    lx = sx
-    ly = sy
-    lz = sz
-    hist[0, 0] = sx
-    hist[0, 1] = sy
-    hist[0, 2] = sz
+    ring, lx, ly, lz = _delay_ring_start(hist, delay, sx, sy, sz)
     alive = True
     tracked = 0
     acc = np.zeros(6)          # SUM_FIELDS of this row (a local: no false sharing)
@@ -300,13 +303,7 @@ def _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, si
     # A loop delay of m scans: scan j is measured at the stage commanded from scan
     # max(0, j - 1 - m) (hist: the last m + 1 commanded positions, a ring); (lx, ly, lz):
     # the stage's newest commanded position, which it steps from.
-    ring = delay + 1
-    lx = sx
-    ly = sy
-    lz = sz
-    hist[0, 0] = sx
-    hist[0, 1] = sy
-    hist[0, 2] = sz
+    ring, lx, ly, lz = _delay_ring_start(hist, delay, sx, sy, sz)
     alive = True
     tracked = 0
     acc = np.zeros(6)          # SUM_FIELDS of this row (a local: no false sharing)
