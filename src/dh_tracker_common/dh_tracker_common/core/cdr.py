@@ -28,8 +28,9 @@ import struct
 from collections.abc import Sequence
 from typing import NamedTuple
 
-__all__ = ["CdrError", "PhotonScanPacker", "PhotonScanView", "PointStampedPacker",
-           "PointStampedView", "unpack_photon_scan", "unpack_point_stamped"]
+__all__ = ["CdrError", "PhotonScanHead", "PhotonScanPacker", "PhotonScanView",
+           "PointStampedPacker", "PointStampedView", "unpack_photon_scan",
+           "unpack_photon_scan_head", "unpack_point_stamped"]
 
 #: encapsulation header: CDR, little endian (options 0)
 ENCAPSULATION = b"\x00\x01\x00\x00"
@@ -141,8 +142,9 @@ _F64 = struct.Struct("<d")
 
 def _frame(data: bytes, what: str) -> tuple[str, int]:
     if len(data) < 16 or data[1] != 1 or data[0] != 0:
-        raise CdrError(f"{what}: {len(data)} bytes starting {bytes(data[:4]).hex()} is not "
-                       "little-endian CDR (expected at least 16 bytes starting 00010000)")
+        raise CdrError(f"{what}: {len(data)} bytes starting {bytes(data[:4]).hex()} is not a "
+                       "CDR message in little-endian encoding (expected at least 16 bytes "
+                       "starting 00010000)")
     (length,) = _U32.unpack_from(data, 12)
     end = 16 + length
     if length < 1 or end > len(data) or data[end - 1] != 0:
@@ -150,15 +152,41 @@ def _frame(data: bytes, what: str) -> tuple[str, int]:
     return bytes(data[16:end - 1]).decode(errors="replace"), end
 
 
-def unpack_photon_scan(data: bytes) -> PhotonScanView:
-    """A PhotonScan's CDR (what a raw subscription receives) as its fields; CdrError for
-    bytes that are not one."""
+class PhotonScanHead(NamedTuple):
+    """The fields of a PhotonScan before its arrays, taken from its CDR."""
+
+    sec: int
+    nanosec: int
+    frame_id: str
+    scan_index: int
+    episode_index: int
+    centre_m: tuple[float, float, float]
+    radius_m: float
+
+
+def _photon_scan_head(data: bytes) -> tuple[PhotonScanHead, int]:
+    """The head of a PhotonScan's CDR and the offset of its first array."""
     frame_id, pos = _frame(data, "PhotonScan")
     try:
         sec, nanosec = _STAMP.unpack_from(data, 4)
         ints = _align(pos, 8)
         scan, episode, x, y, z, radius = _FIXED.unpack_from(data, ints)
-        pos = ints + 48
+    except struct.error as error:
+        raise CdrError(f"PhotonScan: {len(data)} bytes are too short ({error})") from None
+    return PhotonScanHead(sec, nanosec, frame_id, scan, episode, (x, y, z), radius), ints + 48
+
+
+def unpack_photon_scan_head(data: bytes) -> PhotonScanHead:
+    """Stamp, frame, scan and episode index, centre and radius of a PhotonScan's CDR,
+    without decoding its arrays; CdrError for bytes that are not one."""
+    return _photon_scan_head(data)[0]
+
+
+def unpack_photon_scan(data: bytes) -> PhotonScanView:
+    """A PhotonScan's CDR (what a raw subscription receives) as its fields; CdrError for
+    bytes that are not one."""
+    head, pos = _photon_scan_head(data)
+    try:
         (n_angles,) = _U32.unpack_from(data, pos)
         pos += 4
         if n_angles:
@@ -173,8 +201,7 @@ def unpack_photon_scan(data: bytes) -> PhotonScanView:
         (dwell,) = _F64.unpack_from(data, _align(pos + 4 + 4 * n_counts, 8))
     except struct.error as error:
         raise CdrError(f"PhotonScan: {len(data)} bytes are too short ({error})") from None
-    return PhotonScanView(sec, nanosec, frame_id, scan, episode, (x, y, z), radius, angles,
-                          counts, dwell)
+    return PhotonScanView(*head, angles, counts, dwell)
 
 
 class PointStampedPacker:

@@ -11,11 +11,11 @@ the result's values.
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass
 
 import numpy as np
 
+from dh_tracker_common.core.cdr import unpack_photon_scan_head
 from dh_tracker_common.core.view import Marker, Trail, ViewSettings
 
 from .physics import brownian_trajectory_nm
@@ -157,25 +157,12 @@ def scan_head(cdr: bytes) -> ScanHead:
     """Stamp, scan and episode index, centre and radius of a serialized
     dh_tracker_msgs/PhotonScan, without decoding its arrays (a few microseconds).
 
-    Layout (CDR, after the 4-byte encapsulation header): int32 sec, uint32 nanosec,
-    string frame_id (uint32 length with its NUL, then the bytes), uint64 scan_index (aligned
-    to 8), uint64 episode_index, float64 centre x, y, z, float64 radius.
-
     Raises:
-        ValueError: the bytes are too short or not CDR.
+        ValueError: the bytes are too short or not CDR (a ``CdrError``).
     """
-    if len(cdr) < 16 or cdr[0] != 0 or cdr[1] not in (0, 1):
-        raise ValueError("not a CDR-encoded message")
-    end = "<" if cdr[1] == 1 else ">"
-    body = memoryview(cdr)[4:]
-    sec, nanosec, length = struct.unpack_from(end + "iII", body, 0)
-    at = 12 + length
-    at += (-at) % 8
-    if len(body) < at + 48:
-        raise ValueError(f"PhotonScan too short ({len(cdr)} bytes)")
-    k, episode, x, y, z, r = struct.unpack_from(end + "QQdddd", body, at)
-    return ScanHead(sec * 1_000_000_000 + nanosec, k, episode, (x, y, z), r)
-
+    head = unpack_photon_scan_head(cdr)
+    return ScanHead(head.sec * 1_000_000_000 + head.nanosec, head.scan_index,
+                    head.episode_index, head.centre_m, head.radius_m)
 
 class TruthFromSeed:
     """The particle's true path regenerated from its episode's seed, as the simulated
