@@ -375,7 +375,19 @@ class SingleScanMl:
                       m.rotation_rad_per_nm, m.background_counts, s.process_var_nm2,
                       s.initial_sigma_nm**2, s.velocity_gain, int(s.iterations),
                       s.max_step_nm, s.lead_scans)
+        if compiled:
+            self._warm_up()
         self.reset()
+
+    def _warm_up(self) -> None:
+        """Run the compiled step once on a dummy scan, so that numba's compilation (or its
+        cache load, ~0.4 s) happens here, at start-up, and not on the first scan of an
+        episode, where a real-time loop would stall for it."""
+        self.reset()
+        n = 4
+        zeros = np.zeros(n)
+        self._step(zeros.copy(), zeros.copy(), zeros.copy(), np.zeros(3), self.x_hat,
+                   self.cov, self.velocity, True, *self._args, np.zeros(3))
 
     def reset(self) -> None:
         self.x_hat = np.zeros(3)
