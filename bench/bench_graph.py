@@ -253,6 +253,9 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
         scans = inst.get("scans_in_episode") or 0
         out["fresh_fraction"] = inst.get("fresh_scans", 0) / max(1, scans - 1)
         out["scans_dropped"] = inst.get("scans_dropped")
+        out["loop_delay_scans"] = inst.get("loop_delay_scans")
+        out["deadline_misses"] = inst.get("deadline_misses")
+        out["deadline_misses_per_1e4"] = 1e4 * (inst.get("deadline_misses") or 0) / max(1, scans)
     tracker_cb = timings.get("tracker", {}).get("callbacks", {})
     reaction = tracker_cb.get("reaction (scan -> command published)")
     if reaction and reaction.get("n"):
@@ -263,8 +266,8 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
         out["scan_age_at_tracker_us"] = {k: age[k] for k in ("p50_us", "p99_us", "max_us")}
     lat = inst.get("scan_to_state")
     if lat:
-        out["latency_us"] = {k: lat[k] for k in ("n", "p50_us", "p99_us", "p999_us", "max_us")
-                             if k in lat}
+        out["latency_us"] = {k: lat[k] for k in ("n", "p50_us", "p99_us", "p999_us", "p9999_us",
+                                                       "max_us") if k in lat}
         out["latency_us"]["answered_fraction"] = lat["n"] / max(1, inst.get("scans_sent", 1))
     out["callbacks_us"] = {n: t.get("callbacks", {}) for n, t in timings.items()}
     return out
@@ -289,11 +292,14 @@ def summary_line(r: dict) -> str:
             f" (reference {ref.get('tracking_time_s', float('nan')):.2f} s), E_xy "
             f"{ep.get('error_xy_nm', float('nan')):.1f} nm (reference "
             f"{ref.get('error_xy_nm', float('nan')):.1f}); {lat_text}, p99.9 "
-            f"{lat.get('p999_us', float('nan')):.0f}; reaction p50/p99/max "
+            f"{lat.get('p999_us', float('nan')):.0f} p99.99 "
+            f"{lat.get('p9999_us', float('nan')):.0f}; reaction p50/p99/max "
             f"{react.get('p50_us', float('nan')):.0f}/{react.get('p99_us', float('nan')):.0f}/"
             f"{react.get('max_us', float('nan')):.0f} us; "
             f"{r.get('scan_rate_hz') or float('nan'):.1f} scans/s, "
-            f"fresh {100 * r.get('fresh_fraction', 0):.1f}%, dropped {r.get('scans_dropped')}; "
+            f"m = {r.get('loop_delay_scans')}: {r.get('deadline_misses')} deadline misses "
+            f"({r.get('deadline_misses_per_1e4', float('nan')):.1f} per 10^4 scans), "
+            f"dropped {r.get('scans_dropped')}; "
             f"CPU {cpu}, {r.get('cpu_us_per_scan', float('nan')):.0f} us per scan"
             + (f" ({r.get('cpu_us_per_scan_graph', float('nan')):.0f} without the viewers)"
                if r.get("viewer") else ""))

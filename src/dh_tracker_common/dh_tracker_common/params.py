@@ -235,7 +235,8 @@ class CallbackTiming:
             return {"n": int(v.size), "mean_us": float(v.mean()),
                     "p50_us": float(np.percentile(v, 50)),
                     "p99_us": float(np.percentile(v, 99)),
-                    "p999_us": float(np.percentile(v, 99.9)), "max_us": float(v.max()),
+                    "p999_us": float(np.percentile(v, 99.9)),
+                    "p9999_us": float(np.percentile(v, 99.99)), "max_us": float(v.max()),
                     "total_s": float(v.sum() * 1e-6)}
 
         out: dict[str, Any] = {"node": self.node_name,

@@ -131,6 +131,11 @@ INSTRUMENT_PARAMS = (
 
 #: stage/state samples the instrument's reader keeps until its executor takes them
 STATE_READER_DEPTH = 100
+#: real time: the period of the timer that starts episodes and re-sends an unanswered
+#: lock-on scan, s. The lock-on round trips themselves are answered from the stage state's
+#: callback; during an episode the timer has nothing to do, so it runs at 50 Hz (at 500 Hz
+#: it woke the executor ~500 times a second for nothing, beside the 2 kHz loop).
+LOCK_ON_TICK_S = 0.02
 
 #: after the last episode: wait at most this long for subscribers to acknowledge, s
 ACK_TIMEOUT_S = 5.0
@@ -228,6 +233,8 @@ class Instrument(Node):
         # profiling: the last real-time scans (index, lateness us, scans of delay, stage nm,
         # particle nm), for a replay of how an episode was lost
         self._trace: deque[tuple] | None = deque(maxlen=4000) if timing.enabled else None
+        # profiling: the index of every scan that missed its deadline (the first 100,000)
+        self._missed: list[int] | None = [] if timing.enabled else None
         # CDR buffers reused scan after scan (set up per episode); only the fields change.
         self._scan_cdr: PhotonScanPacker | None = None
         self._truth_cdr: PointStampedPacker | None = None
@@ -256,7 +263,8 @@ class Instrument(Node):
             # under load (its own thread, then the executor's), a sleeping thread ~10-50 us.
             self._go = threading.Event()
             self._stopping = False
-            self._timer = self.create_timer(0.002, timing.wrap("tick", self._realtime_tick),
+            self._timer = self.create_timer(LOCK_ON_TICK_S,
+                                            timing.wrap("tick", self._realtime_tick),
                                             clock=self._steady)
             self._pacer = threading.Thread(target=self._pace, name="scan_pacing", daemon=True)
             self._pacer.start()
@@ -635,6 +643,8 @@ class Instrument(Node):
                 # Deadline miss: the stage holds the previous scan's position.
                 stage, missed, slack = self._held, True, math.nan
                 self.deadline_misses += 1
+                if self._missed is not None and len(self._missed) < 100_000:
+                    self._missed.append(k)
                 if answer is None:
                     self._late[want] = (k, deadline)
                 else:                              # came after the deadline, before now
@@ -668,7 +678,7 @@ class Instrument(Node):
                            trace_fields=["scan", "late_us", "delay_scans", "stage_x_nm",
                                          "stage_y_nm", "stage_z_nm", "particle_x_nm",
                                          "particle_y_nm", "particle_z_nm"],
-                           trace=list(self._trace or ()))
+                           trace=list(self._trace or ()), missed_scans=self._missed or [])
         super().destroy_node()
 
     @property
