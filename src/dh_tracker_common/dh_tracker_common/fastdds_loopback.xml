@@ -22,6 +22,14 @@
       <transport_descriptor>
         <transport_id>dh_tracker_shm</transport_id>
         <type>SHM</type>
+        <!-- Opening another participant's port checks its listeners and, when one is idle
+             since the last watchdog check, sleeps healthy_check_timeout_ms / 3 before
+             checking again, holding the participant's send lock: with the default 1000 ms
+             every publish of the participant waited 333 ms (a real-time tracker lost the
+             particle; bench/bench_publish_stall.py reproduces it). 150 ms bounds that wait
+             at 50 ms; a listener that cannot run for ~150 ms is then taken for dead and its
+             port re-created (Fast DDS's listener regenerates it). -->
+        <healthy_check_timeout_ms>150</healthy_check_timeout_ms>
       </transport_descriptor>
       <transport_descriptor>
         <transport_id>dh_tracker_udp_loopback</transport_id>
