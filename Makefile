@@ -3,7 +3,7 @@
 #   make venv    .venv with ROS 2 + Python deps (requirements-ros.txt)
 #   make build   colcon build of every package under src/ (skipped if unchanged)
 #   make test    build, then ruff and every test (the real-time ones last, on their own)
-#   make test-core  the core and layout tests only (no build, no DDS; the edit loop)
+#   make test-core  the core and layout tests but the slow ones (no build, no DDS; the edit loop)
 #   make run     build, then one closed-loop episode
 #   make tune-demo  build, then episode bags -> PSO tuning -> the graph with the tuned params
 #   make clean   remove build/ install/ log/ (keeps .venv)
@@ -68,9 +68,10 @@ test: build
 	  && $(PYTEST) -n $(TEST_WORKERS) --dist loadgroup -m "not realtime" test \
 	  && $(PYTEST) -m realtime test
 
-# No DDS, no colcon build: the numerics and the package layout, for the edit loop.
+# No DDS, no colcon build: the numerics and the package layout, for the edit loop; the
+# long core tests (marked slow) run in `make test` only.
 test-core: venv
-	. ./env.sh && $(PYTEST) -n $(TEST_WORKERS) test/core test/layout
+	. ./env.sh && $(PYTEST) -n $(TEST_WORKERS) -m "not slow" test/core test/layout
 
 # The graph in lockstep: a 10 s episode at D = 1 um^2/s, then its summary.
 run: build

@@ -125,6 +125,7 @@ def _options(out, **kw):
     return pl.EvaluateOptions(**base)
 
 
+@pytest.mark.slow
 def test_pipeline_end_to_end_writes_everything_and_resumes_identically(tmp_path, tiny):
     full = _options(tmp_path / "full")
     rows = pl.run_evaluation(full)

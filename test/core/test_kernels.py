@@ -112,6 +112,7 @@ def test_recorded_trajectories_and_accounting_options():
     assert_rows_equal_reference(fused, THETAS, base, seeds, traj=traj)
 
 
+@pytest.mark.slow
 def test_long_episodes_give_identical_tracking_times():
     # 9 s (the paper's training length) at D = 1, 18,000 scans of 15 points per row, all
     # three rows tracked to the end: a float difference that flipped one count would

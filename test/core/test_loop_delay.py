@@ -48,7 +48,8 @@ def test_delay_compensation_uses_the_loop_gain_of_the_gains():
     np.testing.assert_array_equal(a.error_xyz_nm, b.error_xyz_nm)
 
 
-@pytest.mark.parametrize("case", ["halves", "halves_compensated", "ml"])
+@pytest.mark.parametrize("case", ["halves", "halves_compensated",
+                                  pytest.param("ml", marks=pytest.mark.slow)])
 @pytest.mark.parametrize("m", [0, 1, 3])
 def test_fused_kernel_equals_the_reference_runner_with_a_delay(case, m):
     """Count for count: the fused kernel's rows with the loop delay m equal run_episodes.

@@ -105,6 +105,7 @@ def test_ml_tracks_better_than_halves_at_default_theta():
     assert ml.tracking_time_s.mean() > 10 * halves.tracking_time_s.mean()
 
 
+@pytest.mark.slow
 def test_drift_term_follows_a_constant_velocity():
     """With a 20 um/s lateral drift (10 nm per scan) the integral term removes the lag:
     the mean lateral error is smaller with it than without."""

@@ -79,6 +79,7 @@ def test_no_executor_is_evaluate_batch(serial, serial_one):
     run_both(ParallelEvaluator(None), serial, serial_one)
 
 
+@pytest.mark.slow
 def test_process_pool_equals_serial(serial, serial_one):
     with make_executor("process", workers=2) as pool:
         evaluator = ParallelEvaluator(pool)
@@ -86,6 +87,7 @@ def test_process_pool_equals_serial(serial, serial_one):
         run_both(evaluator, serial, serial_one)
 
 
+@pytest.mark.slow
 def test_process_pool_with_the_default_backend_equals_serial(serial):
     # "auto" is numba where installed: the workers compile and run it single-threaded.
     with make_executor("process", workers=2) as pool:
@@ -94,6 +96,7 @@ def test_process_pool_with_the_default_backend_equals_serial(serial):
                                                 EPISODES.trajectories_nm), serial)
 
 
+@pytest.mark.slow
 def test_workers_without_the_episodes_get_them_again(serial):
     with make_executor("process", workers=2) as pool:
         evaluator = ParallelEvaluator(pool)
@@ -113,6 +116,7 @@ def test_workers_without_the_episodes_get_them_again(serial):
             == evaluator.stats["resent"] - first["resent"] >= 1
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_equals_serial(serial, serial_one):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
@@ -123,6 +127,7 @@ def test_dask_local_cluster_equals_serial(serial, serial_one):
             run_both(evaluator, serial, serial_one)
 
 
+@pytest.mark.slow
 def test_tuning_through_a_process_pool_equals_serial_tuning():
     base = dataclasses.replace(BASE, duration_s=0.1)
     cfg = TuneConfig(swarm_size=4, max_iter=2, n_train_episodes=3, n_val_episodes=3,

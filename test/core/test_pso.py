@@ -258,6 +258,7 @@ def test_tune_config_validation():
         TuneConfig(geometry_reading="x")
 
 
+@pytest.mark.slow
 def test_tiny_tuning_run_improves_j(tmp_path):
     base = EpisodeConfig(duration_s=0.2, motion=MotionConfig(diffusion_um2_per_s=1.0))
     cfg = TuneConfig(swarm_size=6, max_iter=3, n_train_episodes=3, n_val_episodes=4,

@@ -89,6 +89,7 @@ def test_z_loop_sign_moves_focus_towards_the_particle():
     assert next_command_nm(np.zeros(3), est, ControllerConfig(z_error_sign=1))[..., 2] < 0
 
 
+@pytest.mark.slow
 def test_first_passage_time_formula_and_monte_carlo():
     assert first_passage_time_s(1200.0, 1.0) == pytest.approx(0.24)
     # Brownian particles from the centre of a sphere: mean exit time R^2/(6D).
@@ -149,6 +150,7 @@ def test_replayed_trajectory_gives_the_same_episode():
         run_episodes(cfg, [4], trajectories_nm=np.zeros((1, 10, 3)))
 
 
+@pytest.mark.slow
 def test_default_reading_tracks_d1_for_30_s():
     # The batch evaluator's compiled closed loop: the same episodes as run_episodes, bit for
     # bit (test_kernels.py, test_evaluator.py), in a fraction of the time.

@@ -89,6 +89,7 @@ def test_progress_reports_every_phase_in_order():
     np.testing.assert_array_equal(attempt.theta_history[-1], attempt.pso.x)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("stop_at", [("PSO", 2), ("REFINE", 4), ("VALIDATE", 3)])
 def test_interrupted_tuning_resumes_to_the_identical_result(tmp_path, stop_at):
     cfg = dataclasses.replace(CFG, rho_star=1.0, max_restarts=1)   # forces a restart
@@ -115,6 +116,7 @@ def test_interrupted_tuning_resumes_to_the_identical_result(tmp_path, stop_at):
     assert again.thetas < total - reference.attempts[0].evaluations + 1
 
 
+@pytest.mark.slow
 def test_resume_false_starts_over(tmp_path):
     tune(BASE, CFG, checkpoint_dir=tmp_path)
     counter = Counting()
