@@ -9,12 +9,13 @@ Expected: equal for every seed. Counts are drawn from the same counter-based str
 positions cross the wire in metres (nm -> m -> nm, ~1e-7 nm), and the ML filter's
 one-scan path (numba, tracker node) and the fused kernel sum in the same order but form a
 few products differently (~1 ulp). A count can change only if its uniform lies within that
-relative error (~1e-15) of a CDF step: ~1e-15 x 30 points x 2000 scans per episode.
-The episodes are short (1 s) and the six graphs run at the same time, so the test fits a CI
-run; the graph's episodes start wherever the stage is (translation-invariant dynamics), the
-evaluator's at the origin. A lost episode
-is ended early (the supervisor's ``end_episode_on_loss``), so the episode boundaries also
-exercise a stage answer still in flight when the next episode starts.
+relative error (~1e-15) of a CDF step: ~1e-15 x 30 points x 1000 scans per episode.
+The episodes are short (0.5 s: still lost and full episodes among the seeds, checked
+below) and the six graphs run at the same time, while the test process runs the evaluator,
+so the test fits a CI run; the graph's episodes start wherever the stage is
+(translation-invariant dynamics), the evaluator's at the origin. A lost episode is ended
+early (the supervisor's ``end_episode_on_loss``), so the episode boundaries also exercise a
+stage answer still in flight when the next episode starts.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from dh_tracker_tuning.core import EpisodeConfig
 from dh_tracker_tuning.core.evaluator import evaluate_batch, theta_to_config
 
 SEEDS = 20
-DURATION_S = 1.0
+DURATION_S = 0.5
 FIRST_SEED = 2_000_000      # the evaluation seeds of the pipeline
 #: Theta = [G, R, n, r_scan, k3] per (estimator, D) (docs/REPRODUCTION.md, medium budget)
 THETA = {
@@ -81,17 +82,27 @@ def _start(graph, estimator: str, d: float) -> None:
                                              stderr=subprocess.STDOUT)
 
 
+def _evaluator_tracking_times(estimator: str, d: float) -> np.ndarray:
+    """The batch evaluator's tracking time of every seed of a case."""
+    theta = THETA[(estimator, d)]
+    _, base = _params(estimator, d, theta)
+    seeds = np.arange(FIRST_SEED, FIRST_SEED + SEEDS, dtype=np.uint64)
+    return evaluate_batch(np.asarray(theta, dtype=float), base, seeds).metrics.tracking_time_s
+
+
 @pytest.fixture(scope="module")
 def episode_results(tmp_path_factory):
     """The graphs of every case at the same time, each in a domain and a process of its own
     (a lockstep graph waits on its own messages, not on the clock, so they do not disturb
-    one another): (estimator, D) -> its EpisodeResults, sorted by seed."""
+    one another): ((estimator, D) -> its EpisodeResults, sorted by seed; (estimator, D) ->
+    the evaluator's tracking times, computed while the graphs run)."""
     graphs = {}
     try:
         for estimator, d in CASES:
             graphs[(estimator, d)] = make_graph(
                 tmp_path_factory.mktemp(f"agreement_{estimator}_d{d:g}"))
             _start(graphs[(estimator, d)], estimator, d)
+        expected = {case: _evaluator_tracking_times(*case) for case in CASES}
         results = {}
         for case, graph in graphs.items():
             graph.wait_for(lambda graph=graph: len(graph.received(topics.EPISODE_RESULT))
@@ -100,18 +111,25 @@ def episode_results(tmp_path_factory):
     finally:
         for graph in graphs.values():
             graph.close()
-    return results
+    return results, expected
 
 
 @pytest.mark.xdist_group("agreement")        # one worker runs every case of the shared runs
 @pytest.mark.parametrize("estimator", ["halves", "ml"])
 @pytest.mark.parametrize("d", [1.0, 5.0, 10.0])
 def test_graph_tracking_times_equal_the_batch_evaluator(episode_results, estimator, d):
-    theta = THETA[(estimator, d)]
-    _, base = _params(estimator, d, theta)
-    results = episode_results[(estimator, d)]
+    results = episode_results[0][(estimator, d)]
     got = np.array([m.tracking_time for m in results[:SEEDS]])
     seeds = np.array([m.seed for m in results[:SEEDS]], dtype=np.uint64)
     assert seeds.tolist() == list(range(FIRST_SEED, FIRST_SEED + SEEDS))
-    want = evaluate_batch(np.asarray(theta, dtype=float), base, seeds).metrics.tracking_time_s
+    want = episode_results[1][(estimator, d)]
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
+
+
+@pytest.mark.xdist_group("agreement")
+def test_the_cases_hold_lost_and_full_episodes(episode_results):
+    """The comparison above covers episodes ended by a loss (a stage answer in flight at the
+    boundary) and episodes tracked to the end, with either estimator."""
+    for estimator in ("halves", "ml"):
+        times = np.concatenate([episode_results[1][(estimator, d)] for d in (1.0, 5.0, 10.0)])
+        assert (times < DURATION_S - 1e-9).any() and (times > DURATION_S - 1e-9).any()
