@@ -36,6 +36,13 @@ def start_container(graph, nodes, **params_by_node):
 
 
 def run_lockstep(graph, seed=0, duration_s=DURATION_S, layout="separate", **instrument):
+    start_lockstep(graph, seed, duration_s, layout, **instrument)
+    return collect_lockstep(graph, duration_s)
+
+
+def start_lockstep(graph, seed=0, duration_s=DURATION_S, layout="separate", **instrument):
+    """Start a lockstep episode of ``seed`` in ``layout`` (:func:`collect_lockstep` waits
+    for it), so that several graphs, each in its own domain, can run at the same time."""
     graph.listen(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
     graph.listen(EpisodeResult, topics.EPISODE_RESULT, topics.EVENTS_QOS)
     # tracker, supervisor and this test subscribe to the scans
@@ -47,6 +54,10 @@ def run_lockstep(graph, seed=0, duration_s=DURATION_S, layout="separate", **inst
             graph.start(group[0], **(instrument if group[0] == "instrument" else {}))
         else:
             start_container(graph, group, instrument=instrument)
+
+
+def collect_lockstep(graph, duration_s=DURATION_S):
+    """The episode result and the scans (index, counts, centres) of a started episode."""
     graph.wait_for(lambda: graph.received(topics.EPISODE_RESULT), 60, "the episode result")
     scans = int(round(duration_s * 2000))
     # The test's own subscriber shares a busy process: allow it to miss a few scans (the
@@ -60,15 +71,42 @@ def run_lockstep(graph, seed=0, duration_s=DURATION_S, layout="separate", **inst
     centres = np.array([point_to_nm(by_index[k].centre) for k in index])
     return graph.received(topics.EPISODE_RESULT)[0], index, counts, centres
 
-@pytest.fixture(scope="module")
-def lockstep_run(tmp_path_factory):
-    """One lockstep episode of seed 3 (``DURATION_S``, every node its own process), run once
-    for the tests of this module that check different things of it."""
-    g = make_graph(tmp_path_factory.mktemp("lockstep_seed3"))
+def run_concurrently(tmp_path_factory, runs):
+    """Several lockstep episodes at the same time, each in a graph (domain, processes) of
+    its own: ``runs`` maps a name to run_lockstep's keyword arguments; the name -> result."""
+    graphs = {}
     try:
-        return run_lockstep(g, seed=3)
+        for name, kw in runs.items():
+            graphs[name] = make_graph(tmp_path_factory.mktemp(name))
+            start_lockstep(graphs[name], **kw)
+        return {name: collect_lockstep(g, runs[name].get("duration_s", DURATION_S))
+                for name, g in graphs.items()}
     finally:
-        g.close()
+        for g in graphs.values():
+            g.close()
+
+
+@pytest.fixture(scope="module")
+def lockstep_runs(tmp_path_factory):
+    """Two lockstep episodes of seed 3 (``DURATION_S``, every node its own process) in two
+    graphs at the same time, run once for the tests of this module that check different
+    things of them: ``first`` and ``second``."""
+    return run_concurrently(tmp_path_factory, {"first": dict(seed=3), "second": dict(seed=3)})
+
+
+@pytest.fixture(scope="module")
+def lockstep_run(lockstep_runs):
+    return lockstep_runs["first"]
+
+
+LAYOUT_RUNS = ["sim_hardware", "tracker_apart", "single"]
+
+
+@pytest.fixture(scope="module")
+def layout_runs(tmp_path_factory):
+    """A 0.5 s lockstep episode of seed 5 in each layout of ``LAYOUT_RUNS``, all at once."""
+    return run_concurrently(tmp_path_factory, {
+        layout: dict(seed=5, duration_s=0.5, layout=layout) for layout in LAYOUT_RUNS})
 
 
 @pytest.mark.xdist_group("lockstep_run")      # one worker runs the tests of the shared run
@@ -83,11 +121,12 @@ def test_lockstep_graph_tracks_and_equals_the_reference_runner(lockstep_run):
     assert result.error_xy * 1e9 == pytest.approx(ref.metrics.error_xy_nm[0], rel=1e-9)
     assert result.mean_counts_per_scan == pytest.approx(ref.metrics.mean_counts_per_scan[0])
 
-@pytest.mark.parametrize("layout", ["sim_hardware", "tracker_apart", "single"])
-def test_every_layout_runs_the_same_lockstep_episode(graph, layout):
+@pytest.mark.xdist_group("layout_runs")       # one worker runs the tests of the shared runs
+@pytest.mark.parametrize("layout", LAYOUT_RUNS)
+def test_every_layout_runs_the_same_lockstep_episode(layout_runs, layout):
     """Nodes sharing a process (a container) still exchange every message over their topics:
     the episode is the reference runner's, count for count."""
-    result, index, counts, centres = run_lockstep(graph, seed=5, duration_s=0.5, layout=layout)
+    result, index, counts, centres = layout_runs[layout]
     assert not result.lost and result.tracking_time == pytest.approx(0.5)
     ref = run_episodes(EpisodeConfig(duration_s=0.5), [5], record=True)
     np.testing.assert_array_equal(counts, ref.trace.counts[0][index])
@@ -102,10 +141,10 @@ def test_container_refuses_unknown_nodes(graph):
 
 
 @pytest.mark.xdist_group("lockstep_run")
-def test_same_seed_same_episode_in_two_graph_runs(lockstep_run, graph):
+def test_same_seed_same_episode_in_two_graph_runs(lockstep_runs):
     """A second graph (new processes, another domain) runs seed 3 again: the same scans."""
-    _, index_a, counts_a, centres_a = lockstep_run
-    _, index_b, counts_b, centres_b = run_lockstep(graph, seed=3)
+    _, index_a, counts_a, centres_a = lockstep_runs["first"]
+    _, index_b, counts_b, centres_b = lockstep_runs["second"]
     common, ia, ib = np.intersect1d(index_a, index_b, return_indices=True)
     assert common.size >= 0.9 * DURATION_S * 2000
     np.testing.assert_array_equal(counts_a[ia], counts_b[ib])
