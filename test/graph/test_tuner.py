@@ -87,8 +87,8 @@ def _tune(out, *extra, env):
 
 
 def test_tune_command_survives_ctrl_c_and_resumes_identically(graph, tmp_path):
+    # the uninterrupted reference run and the run to interrupt at the same time
     ref = _tune(tmp_path / "ref", env=graph.env)
-    assert ref.wait(180) == 0, ref.stdout.read()
     proc = _tune(tmp_path / "run", env=graph.env)
     ckpt = tmp_path / "run/checkpoints/pso_attempt0.json"
     deadline = time.monotonic() + 120
@@ -103,6 +103,7 @@ def test_tune_command_survives_ctrl_c_and_resumes_identically(graph, tmp_path):
     assert "interrupted" in text and "resume" in text
     assert not (tmp_path / "run/tuned_params.yaml").exists()
     again = _tune(tmp_path / "run", env=graph.env)
+    assert ref.wait(180) == 0, ref.stdout.read()
     assert again.wait(180) == 0
     assert "resuming from" in again.stdout.read()
     a, b = (json.loads((tmp_path / d / "tuning_report.json").read_text()) for d in ("ref", "run"))
