@@ -217,7 +217,7 @@ def test_restarted_tracker_reacquires_and_episode_is_unchanged(graph):
     graph.listen(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
     for name in ("stage", "tracker", "supervisor"):
         graph.start(name)
-    graph.start("instrument", seed=21, episode_duration_s=2.0, resend_timeout_s=0.2,
+    graph.start("instrument", seed=21, episode_duration_s=1.0, resend_timeout_s=0.2,
                 min_scan_subscribers=3)
     graph.wait_for(lambda: len(graph.received(topics.PHOTON_SCAN)) > 500, 30, "500 scans")
     graph.procs["tracker"].kill()
@@ -226,11 +226,11 @@ def test_restarted_tracker_reacquires_and_episode_is_unchanged(graph):
     graph.start("tracker")
     graph.wait_for(lambda: graph.received(topics.EPISODE_RESULT), 60, "the episode result")
     result = graph.received(topics.EPISODE_RESULT)[0]
-    assert stalled < 4000
-    assert not result.lost and result.tracking_time == pytest.approx(2.0)
+    assert stalled < 2000
+    assert not result.lost and result.tracking_time == pytest.approx(1.0)
     # Lockstep stops the clock while the tracker is away; the tracker keeps no state, so
     # the episode is the uninterrupted one.
-    ref = run_episodes(EpisodeConfig(duration_s=2.0), [21])
+    ref = run_episodes(EpisodeConfig(duration_s=1.0), [21])
     assert result.error_xy * 1e9 == pytest.approx(ref.metrics.error_xy_nm[0], rel=1e-9)
 
 
