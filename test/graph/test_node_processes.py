@@ -117,10 +117,15 @@ def test_a_broken_params_file_is_one_line_for_every_node(graph, tmp_path, case):
     cases = [m[:3] for m in MISSPELLED] + [("dh_tracker_bringup", "container", "")]
     if case != "syntax":          # every executable for one case, the instrument for all
         cases = cases[:1]
-    for package, exe, node in cases:
-        out = _run(_command(package, exe, node, bad), graph.env, tmp_path)
-        lines = (out.stdout + out.stderr).splitlines()
-        assert out.returncode == 2, (exe, lines)
+    # the executables side by side (each only reads the file and exits)
+    procs = [(exe, subprocess.Popen(_command(package, exe, node, bad), env=graph.env,
+                                    cwd=tmp_path, stdout=subprocess.PIPE,
+                                    stderr=subprocess.STDOUT, text=True))
+             for package, exe, node in cases]
+    for exe, proc in procs:
+        out, _ = proc.communicate(timeout=60)
+        lines = out.splitlines()
+        assert proc.returncode == 2, (exe, lines)
         assert len(lines) == 1 and lines[0].startswith(f"invalid params file: {bad}:"), \
             (exe, lines)
         assert problem in lines[0], (exe, lines)
