@@ -89,11 +89,22 @@ def test_progress_reports_every_phase_in_order():
     np.testing.assert_array_equal(attempt.theta_history[-1], attempt.pso.x)
 
 
+#: rho* = 1 cannot be met: a restart, two attempts
+RESTARTING = dataclasses.replace(CFG, rho_star=1.0, max_restarts=1)
+
+
+@pytest.fixture(scope="module")
+def restarting_reference():
+    """The uninterrupted tuning with ``RESTARTING``, once for every interruption case."""
+    return tune(BASE, RESTARTING)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("stop_at", [("PSO", 2), ("REFINE", 4), ("VALIDATE", 3)])
-def test_interrupted_tuning_resumes_to_the_identical_result(tmp_path, stop_at):
-    cfg = dataclasses.replace(CFG, rho_star=1.0, max_restarts=1)   # forces a restart
-    reference = tune(BASE, cfg)
+def test_interrupted_tuning_resumes_to_the_identical_result(tmp_path, stop_at,
+                                                            restarting_reference):
+    cfg = RESTARTING
+    reference = restarting_reference
     assert len(reference.attempts) == 2
 
     phase, iteration = stop_at
