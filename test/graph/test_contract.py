@@ -33,7 +33,14 @@ STAGES = {"sim-lockstep": ("stage", {"clock_mode": "lockstep"}),
           "sim-realtime": ("stage", {"clock_mode": "realtime"})}
 
 
-@pytest.mark.parametrize("impl", sorted(INSTRUMENTS))
+def _cases(impls: dict) -> list:
+    """The implementations as pytest params; a real-time one is marked ``realtime`` (it runs
+    in the serial real-time part of ``make test``: on a loaded machine it drops scans)."""
+    return [pytest.param(k, marks=pytest.mark.realtime) if v[1]["clock_mode"] == "realtime"
+            else k for k, v in sorted(impls.items())]
+
+
+@pytest.mark.parametrize("impl", _cases(INSTRUMENTS))
 def test_instrument_contract(graph, impl):
     """Scans are well formed, numbered, time-ordered, and follow the timing model: scan j
     is centred on the state answering scan max(0, j - 1 - m) when that came in time, else
