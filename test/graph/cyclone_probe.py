@@ -4,7 +4,10 @@ publications it discovered (builtin topics DCPSParticipant and DCPSPublication) 
 photon_scan samples it received (topic rt/photon_scan, type
 dh_tracker_msgs::msg::dds_::PhotonScan_, CDR).
 
-    python cyclone_probe.py DOMAIN SECONDS [MIN_SAMPLES]
+    python cyclone_probe.py DOMAIN SECONDS [MIN_SAMPLES [TOPIC,TOPIC...]]
+
+It stops after SECONDS, or once it has MIN_SAMPLES scans and has discovered a publication
+of every TOPIC named.
 
 Run in a process of its own: Cyclone's library then shares no process with rclpy's Fast DDS.
 """
@@ -71,6 +74,8 @@ class PhotonScan(IdlStruct, typename="dh_tracker_msgs::msg::dds_::PhotonScan_"):
 def main(argv: list[str]) -> None:
     domain_id, seconds = int(argv[1]), float(argv[2])
     min_samples = int(argv[3]) if len(argv) > 3 else 50
+    # topics whose publications must have been discovered before the probe stops
+    wanted = set(argv[4].split(",")) if len(argv) > 4 else set()
     domain = Domain(domain_id, CONFIG)
     participant = DomainParticipant(domain_id)
     own = str(participant.guid)
@@ -82,7 +87,8 @@ def main(argv: list[str]) -> None:
     topics: set[tuple[str, str]] = set()
     samples: list[dict] = []
     end = time.monotonic() + seconds
-    while time.monotonic() < end and len(samples) < min_samples:
+    while time.monotonic() < end and (len(samples) < min_samples
+                                      or not wanted <= {t for t, _ in topics}):
         for p in participants.take(N=100):
             if str(p.key) != own:
                 user_data = p.qos[Policy.Userdata] if Policy.Userdata in p.qos else None

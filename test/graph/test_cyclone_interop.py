@@ -31,7 +31,10 @@ def test_a_cyclone_participant_on_loopback_sees_the_graph(graph):
         graph.start(name)
     graph.start("instrument", episode_duration_s=1000.0, min_scan_subscribers=3)
     graph.wait_for(lambda: len(graph.received(topics.PHOTON_SCAN)) > 10, 60, "scans")
-    probe = subprocess.run([sys.executable, str(PROBE), str(graph.domain), "60", "200"],
+    # the probe runs until it has 200 scans and has discovered these publications (each
+    # participant's announcements reach it at their own time; a busy machine delays some)
+    wanted = "rt/photon_scan,rt/stage/state,rt/stage/command"
+    probe = subprocess.run([sys.executable, str(PROBE), str(graph.domain), "60", "200", wanted],
                            env=graph.env, capture_output=True, text=True, timeout=120)
     assert probe.returncode == 0, probe.stderr[-3000:]
     seen = json.loads(probe.stdout.splitlines()[-1])
