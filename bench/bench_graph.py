@@ -254,8 +254,8 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
         out["fresh_fraction"] = inst.get("fresh_scans", 0) / max(1, scans - 1)
         out["scans_dropped"] = inst.get("scans_dropped")
         out["loop_delay_scans"] = inst.get("loop_delay_scans")
-        out["deadline_misses"] = inst.get("deadline_misses")
-        out["deadline_misses_per_1e4"] = 1e4 * (inst.get("deadline_misses") or 0) / max(1, scans)
+        out["deadline_misses"] = misses = inst.get("deadline_misses")
+        out["deadline_misses_per_1e4"] = 1e4 * (misses or 0) / max(1, scans)
     tracker_cb = timings.get("tracker", {}).get("callbacks", {})
     reaction = tracker_cb.get("reaction (scan -> command published)")
     if reaction and reaction.get("n"):

@@ -40,27 +40,18 @@ from benchlib import load, out_path, parser
 TOPIC = "dh_bench_publish_stall"
 
 
-def _qos(depth: int):
-    from rclpy.qos import QoSProfile
-
-    from dh_tracker_common.topics import LOOP_QOS
-
-    return QoSProfile(history=LOOP_QOS.history, depth=depth, reliability=LOOP_QOS.reliability,
-                      durability=LOOP_QOS.durability)
-
-
 def subscriber(seconds: float) -> None:
     import rclpy
     from geometry_msgs.msg import PointStamped
+    from rclpy.executors import ExternalShutdownException
 
     from dh_tracker_common.dds import use_loopback_profile
+    from dh_tracker_common.params import queue_qos
 
     use_loopback_profile()
     rclpy.init()
     node = rclpy.create_node(f"stall_subscriber_{os.getpid()}")
-    node.create_subscription(PointStamped, TOPIC, lambda _m: None, _qos(1), raw=True)
-    from rclpy.executors import ExternalShutdownException
-
+    node.create_subscription(PointStamped, TOPIC, lambda _m: None, queue_qos(1), raw=True)
     end = time.monotonic() + seconds
     try:
         while time.monotonic() < end:
@@ -78,11 +69,12 @@ def publisher(seconds: float, stall_s: float, period_s: float = 0.0005
 
     from dh_tracker_common.core.cdr import PointStampedPacker
     from dh_tracker_common.dds import use_loopback_profile
+    from dh_tracker_common.params import queue_qos
 
     use_loopback_profile()
     rclpy.init()
     node = rclpy.create_node("stall_publisher")
-    pub = node.create_publisher(PointStamped, TOPIC, _qos(1000))
+    pub = node.create_publisher(PointStamped, TOPIC, queue_qos(1000))
     data = PointStampedPacker("stage").pack(0, 0, 0.0, 0.0, 0.0)
     stalls = []
     t0 = time.monotonic()
@@ -169,7 +161,6 @@ def main() -> None:
     summary = (f"{len(hit)} of {args.trials} trials had a publish stall"
                + (f" ({', '.join(f'{1e3 * d:.0f}' for d in lengths)} ms)" if lengths else ""))
     print(summary)
-    out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(results, indent=1))
     print(f"wrote {out}")
 

@@ -382,12 +382,10 @@ class SingleScanMl:
     def _warm_up(self) -> None:
         """Run the compiled step once on a dummy scan, so that numba's compilation (or its
         cache load, ~0.4 s) happens here, at start-up, and not on the first scan of an
-        episode, where a real-time loop would stall for it."""
-        self.reset()
-        n = 4
-        zeros = np.zeros(n)
-        self._step(zeros.copy(), zeros.copy(), zeros.copy(), np.zeros(3), self.x_hat,
-                   self.cov, self.velocity, True, *self._args, np.zeros(3))
+        episode, where a real-time loop would stall for it. The filter's own state is not
+        touched (scratch arrays of the same types)."""
+        self._step(np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(3), np.zeros(3),
+                   np.zeros((3, 3)), np.zeros(3), True, *self._args, np.zeros(3))
 
     def reset(self) -> None:
         self.x_hat = np.zeros(3)
