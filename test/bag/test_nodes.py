@@ -243,9 +243,11 @@ def test_record_a_replay_misses_none_of_the_first_messages(graph_harness, tmp_pa
 def test_realtime_record_holds_every_scan_command_and_state(graph_harness, tmp_path):
     """A real-time episode recorded with ``graph --record``: the bag holds every scan the
     instrument published (its own count: scans in the episode less those it dropped,
-    plus the lock-on scans), every command the scans were answered with and every stage
-    state. The episode is shorter than the writers' history (1000 samples), so whatever a
-    recorder starved of CPU missed is repaired before the instrument exits."""
+    plus the lock-on scans), every command the tracker published and every state the
+    stage published (their own counts, logged at exit), and neither the ground truth nor
+    the estimates (left out in real time unless ``--record-all``). The episode is shorter
+    than the writers' history (1000 samples), so whatever a recorder starved of CPU
+    missed is repaired before the instrument exits."""
     from dh_tracker_common.core.cdr import unpack_photon_scan
 
     g = graph_harness
@@ -262,6 +264,7 @@ def test_realtime_record_holds_every_scan_command_and_state(graph_harness, tmp_p
         scans = [unpack_photon_scan(m.data) for m in reader.messages(["/photon_scan"])]
         commands = [m.data[4:12] for m in reader.messages(["/stage/command"])]
         states = [m.data[4:12] for m in reader.messages(["/stage/state"])]
+        recorded = {t.topic for t in reader.topics()}
     indices = [s.scan_index for s in scans]
     # every scan of the episode but the dropped ones, once; scan 0 once per lock-on round
     assert len(set(indices)) == n_scans - dropped, (len(set(indices)), n_scans, dropped)
@@ -275,3 +278,11 @@ def test_realtime_record_holds_every_scan_command_and_state(graph_harness, tmp_p
     assert command_stamps and command_stamps <= scan_stamps
     unanswered = {s for s in states if s not in set(commands)}
     assert len(unanswered) <= 1, len(unanswered)
+    log = out.stdout + out.stderr
+    published = re.search(r"(\d+) scans answered with a stage/command", log)
+    stage_states = re.search(r"(\d+) stage/state messages published", log)
+    assert published and stage_states, log[-3000:]
+    assert len(commands) == int(published.group(1))
+    assert len(states) == int(stage_states.group(1))
+    assert {"/photon_scan", "/stage/command", "/stage/state", "/loop/timing"} <= recorded
+    assert not recorded & {"/particle/ground_truth", "/tracker/estimate"}, recorded

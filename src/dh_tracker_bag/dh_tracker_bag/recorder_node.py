@@ -38,6 +38,8 @@ from .ros_qos import recording_qos, to_bag_qos
 
 __all__ = ["RECORDER_PARAMS", "Recorder", "main", "parse_topic_list"]
 
+#: topics never recorded unless asked for
+DEFAULT_EXCLUDED = ("/rosout", "/parameter_events")
 #: after SIGINT/SIGTERM: stop draining once no message came for this long, s ...
 DRAIN_QUIET_S = 0.3
 #: ... or after this long in any case, s
@@ -48,7 +50,7 @@ RECORDER_PARAMS = (
           read_only=True),
     Param("topics", "", "comma-separated topics to record (empty: every topic)",
           read_only=True),
-    Param("exclude_topics", "/rosout,/parameter_events",
+    Param("exclude_topics", ",".join(DEFAULT_EXCLUDED),
           "comma-separated topics never recorded", read_only=True),
     Param("depth", 10000, "subscription history depth (keep last), messages: what the DDS "
           "reader buffers while the Python thread is descheduled (5 s at 2 kHz)", 1, 1_000_000,
@@ -123,6 +125,9 @@ class Recorder(Node):
         self._last_stats = time.monotonic()
         self._discover()
         what = ", ".join(sorted(self._wanted)) if self._wanted else "every topic"
+        left_out = sorted(t for t in self._excluded if t not in DEFAULT_EXCLUDED)
+        if not self._wanted and left_out:
+            what += " but " + ", ".join(left_out)
         self.get_logger().info(f"recording {what} to {self.path}")
 
     # -- discovery --------------------------------------------------------------------

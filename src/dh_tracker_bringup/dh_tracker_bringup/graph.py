@@ -140,8 +140,16 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--no-sim-hardware", action="store_true",
                         help="leave out the simulated instrument and stage (real drivers)")
     parser.add_argument("--record", metavar="DIR",
-                        help="also record every topic into the rosbag2 MCAP bag DIR "
-                             "(dh_tracker_bag recorder; the instrument waits for it)")
+                        help="also record into the rosbag2 MCAP bag DIR (dh_tracker_bag "
+                             "recorder; the instrument waits for it): every topic in "
+                             "lockstep; in real time every topic but the particle's ground "
+                             "truth and the tracker's estimates (see --record-all)")
+    parser.add_argument("--record-all", action="store_true",
+                        help="real time: record the ground truth and the estimates too. Each "
+                             "adds a publication per scan to a loop process and 2,000 "
+                             "deliveries a second to the recorder, which a 2-core machine "
+                             "does not have to spare (the ground truth follows from the "
+                             "seed: the supervisor recomputes it)")
     parser.add_argument("--viewer", action="store_true",
                         help="also start the live view (tracker_viewer, sim_viewer: "
                              "visualization_msgs/MarkerArray on viewer/*, off the loop)")
@@ -170,6 +178,16 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--timeout-s", type=float, default=0.0,
                         help="stop the graph after this wall time (0: no limit)")
     return parser.parse_args(argv)
+
+
+def record_left_out(clock_mode: str, record_all: bool) -> tuple[str, ...]:
+    """Topics ``--record`` leaves out: in real time, without ``--record-all``, the ground
+    truth and the estimates (two more publications per scan in the loop's FIFO processes
+    and 4,000 more deliveries a second to the recorder: with them a recorded real-time run
+    on 2 cores lost the particle within seconds; without them it held as unrecorded)."""
+    if clock_mode == "lockstep" or record_all:
+        return ()
+    return ("/particle/ground_truth", "/tracker/estimate")
 
 
 def exit_description(code: int) -> str:
@@ -241,13 +259,18 @@ def main(argv: list[str] | None = None) -> int:
     if args.record:
         # The first scan waits for the recorder's photon_scan subscription, and the
         # recorder subscribes photon_scan last: every topic is recorded from scan 0.
+        left_out = record_left_out(args.clock_mode, args.record_all)
         first = ["/stage/command", "/tracker/estimate", "/episode/result"]
         if not args.no_sim_hardware:
             first += ["/particle/ground_truth", "/episode/event", "/stage/state"]
             first += ["/clock"] if args.clock_mode == "lockstep" else []
         overrides["recorder"] = {"output": os.path.abspath(args.record),
                                  "subscribe_last": "/photon_scan",
-                                 "subscribe_last_after": ",".join(first)}
+                                 "subscribe_last_after": ",".join(
+                                     t for t in first if t not in left_out)}
+        if left_out:
+            overrides["recorder"]["exclude_topics"] = ",".join(
+                ("/rosout", "/parameter_events") + left_out)
     if overrides:
         tmp = tempfile.mkdtemp(prefix="dh_graph_")
         extra = write_overrides(os.path.join(tmp, "overrides.yaml"), overrides)

@@ -30,6 +30,13 @@
              at 50 ms; a listener that cannot run for ~150 ms is then taken for dead and its
              port re-created (Fast DDS's listener regenerates it). -->
         <healthy_check_timeout_ms>150</healthy_check_timeout_ms>
+        <!-- Each reader's port queues 8192 samples (default 512) before a writer drops
+             into it: at a real-time recording's ~6,000 messages a second the recorder
+             may then fall ~1.4 s behind (not 0.09 s) before a writer drops samples and
+             has to repair them, re-sending in bursts from the loop's FIFO threads under
+             the writer's lock: with 512 a recorded real-time run lost the particle
+             within 2 s (docs/performance.md, "Recording a real-time run"). -->
+        <port_queue_capacity>8192</port_queue_capacity>
       </transport_descriptor>
       <transport_descriptor>
         <transport_id>dh_tracker_udp_loopback</transport_id>

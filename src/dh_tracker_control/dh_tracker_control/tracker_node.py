@@ -252,6 +252,9 @@ class Tracker(Node):
         self.scans_used += 1
 
     def destroy_node(self) -> None:
+        # what a recording of the run can be checked against (one stage/command per scan used)
+        self.get_logger().info(f"{self.scans_used} scans answered with a stage/command, "
+                               f"{self.scans_dropped} dropped")
         self._timing.write(scans_used=self.scans_used, scans_dropped=self.scans_dropped)
         super().destroy_node()
 

@@ -95,6 +95,7 @@ class Stage(Node):
         self._state_cdr = PointStampedPacker(self._frame)   # reused: publish copies it
         self._state_pub = self.create_publisher(PointStamped, topics.STAGE_STATE,
                                                 topics.STATE_PUBLISHER_QOS)
+        self.states_published = 0
         self._timing = timing = CallbackTiming.from_env(self.get_name())
         self._send_state = timing.wrap("publish stage/state", self._state_pub.publish)
         self.create_subscription(PointStamped, topics.STAGE_COMMAND,
@@ -153,6 +154,7 @@ class Stage(Node):
     def _publish(self) -> None:
         x, y, z = self._position_nm.tolist()
         self._send_state(self._state_cdr.pack(*self._stamp, x / 1e9, y / 1e9, z / 1e9))
+        self.states_published += 1
 
     def _on_command(self, data: bytes) -> None:
         try:
@@ -181,6 +183,8 @@ class Stage(Node):
         self._publish()
 
     def destroy_node(self) -> None:
+        # what a recording of the run can be checked against
+        self.get_logger().info(f"{self.states_published} stage/state messages published")
         self._timing.write()
         super().destroy_node()
 
