@@ -1,22 +1,23 @@
-# halves tuned by evaluate (budget quick, loop delay m = 1, D = 5 um^2/s): mean T 0.058 s over 50 trajectories of 10 s
+# halves Theta given to evaluate (--params-file theta_m0.json; not tuned in that run), evaluated at loop delay m = 1, D = 5 um^2/s: mean T 0.198 s over 50 trajectories of 10 s
+# Theta: the medium-budget tuning at m = 0 (docs/REPRODUCTION.md), which did better at m = 1 than the quick tuning at m = 1 on 50 validation trajectories (docs/REPRODUCTION.md)
 instrument:
   ros__parameters:
     background_counts: 1.0
-    lobe_radius_nm: 857.8153955172443
+    lobe_radius_nm: 922.391714
     lobe_sigma_nm: 200.0
-    n_points: 34
-    peak_counts: 22.53660091662058
+    n_points: 20
+    peak_counts: 62.350752
     rotation_rad_per_nm: 0.001
-    scan_radius_nm: 1131.6385272090781
+    scan_radius_nm: 1199.642129
 tracker:
   ros__parameters:
     compensation_loop_gain_xy: 0.24
-    compensation_loop_gain_z: 0.08445867065989815
+    compensation_loop_gain_z: 0.24357685576459237
     delay_compensation: true
     estimator: halves
     k1_nm_per_count: 2.0
     k2_nm_per_count: 2.0
-    k3_nm_per_rad: 75.0354961191295
+    k3_nm_per_rad: 216.400638
     min_peak_separation_rad: 0.7853981633974483
     rotation_rad_per_nm: 0.001
     xy_error_sign: 1

@@ -1,24 +1,25 @@
-# ml tuned by evaluate (budget quick, loop delay m = 1, D = 10 um^2/s): mean T 0.015 s over 50 trajectories of 10 s
+# ml Theta given to evaluate (--params-file theta_m0.json; not tuned in that run), evaluated at loop delay m = 1, D = 10 um^2/s: mean T 0.068 s over 50 trajectories of 10 s
+# Theta: the medium-budget tuning at m = 0 (docs/REPRODUCTION.md), which did better at m = 1 than the quick tuning at m = 1 on 50 validation trajectories (docs/REPRODUCTION.md)
 instrument:
   ros__parameters:
     background_counts: 1.0
-    lobe_radius_nm: 1060.3628686114582
+    lobe_radius_nm: 1054.138282
     lobe_sigma_nm: 200.0
-    n_points: 22
-    peak_counts: 4.162611122389312
+    n_points: 20
+    peak_counts: 41.66283346341049
     rotation_rad_per_nm: 0.001
-    scan_radius_nm: 885.4069840202408
+    scan_radius_nm: 1197.740087
 tracker:
   ros__parameters:
     estimator: ml
     k1_nm_per_count: 2.0
     k2_nm_per_count: 2.0
-    k3_nm_per_rad: 62.19525362214683
+    k3_nm_per_rad: 62.190553
     min_peak_separation_rad: 0.7853981633974483
     ml_background_counts: 1.0
-    ml_lobe_radius_nm: 1060.3628686114582
+    ml_lobe_radius_nm: 1054.138282
     ml_lobe_sigma_nm: 200.0
-    ml_peak_counts: 4.162611122389312
+    ml_peak_counts: 41.66283346341049
     ml_velocity_gain: 0.0
     rotation_rad_per_nm: 0.001
     xy_error_sign: 1

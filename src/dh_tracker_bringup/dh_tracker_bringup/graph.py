@@ -184,7 +184,8 @@ def record_left_out(clock_mode: str, record_all: bool) -> tuple[str, ...]:
     """Topics ``--record`` leaves out: in real time, without ``--record-all``, the ground
     truth and the estimates (two more publications per scan in the loop's FIFO processes
     and 4,000 more deliveries a second to the recorder: with them a recorded real-time run
-    on 2 cores lost the particle within seconds; without them it held as unrecorded)."""
+    on 2 cores lost the particle within 2-19 s; without them it held 20 s in 3 of 3 runs,
+    docs/performance.md)."""
     if clock_mode == "lockstep" or record_all:
         return ()
     return ("/particle/ground_truth", "/tracker/estimate")

@@ -32,10 +32,11 @@
         <healthy_check_timeout_ms>150</healthy_check_timeout_ms>
         <!-- Each reader's port queues 8192 samples (default 512) before a writer drops
              into it: at a real-time recording's ~6,000 messages a second the recorder
-             may then fall ~1.4 s behind (not 0.09 s) before a writer drops samples and
-             has to repair them, re-sending in bursts from the loop's FIFO threads under
-             the writer's lock: with 512 a recorded real-time run lost the particle
-             within 2 s (docs/performance.md, "Recording a real-time run"). -->
+             may then fall ~1.4 s behind (not 0.09 s) before writers drop samples and have
+             to repair them, re-sending in bursts from the loop's FIFO threads under the
+             writer's lock. Recording every topic in real time, the particle was lost
+             within 2 s with 512, after 6-19 s with 8192 (docs/performance.md,
+             "Recording a real-time run"). -->
         <port_queue_capacity>8192</port_queue_capacity>
       </transport_descriptor>
       <transport_descriptor>

@@ -69,9 +69,16 @@ def main(argv: list[str] | None = None) -> int:
         path = out / f"{row['estimator']}_m{m}_d{float(row['D']):g}.yaml"
         params = tuned_params_of_row(row, options)
         budget = data.get("budget", {}).get("name", "?")
-        header = (f"# {row['estimator']} tuned by evaluate (budget {budget}, loop delay "
-                  f"m = {m}, D = {float(row['D']):g} um^2/s): mean T {row['mean_T_s']:.3f} s "
-                  f"over {row['n']} trajectories of {options['t_max_s']:g} s\n")
+        given = options.get("params_file") or ""
+        case = f"loop delay m = {m}, D = {float(row['D']):g} um^2/s"
+        result = (f"mean T {row['mean_T_s']:.3f} s over {row['n']} trajectories of "
+                  f"{options['t_max_s']:g} s\n")
+        if given:       # evaluated, not tuned, in that run: say where Theta came from
+            header = (f"# {row['estimator']} Theta given to evaluate (--params-file "
+                      f"{Path(given).name}; not tuned in that run), evaluated at {case}: "
+                      + result)
+        else:
+            header = f"# {row['estimator']} tuned by evaluate (budget {budget}, {case}): " + result
         path.write_text(header + yaml.safe_dump(
             {node: {"ros__parameters": p} for node, p in params.items()}, sort_keys=True))
         print(path)
