@@ -251,3 +251,23 @@ def test_tuned_settings_files_are_valid_params_files_for_the_graph(tmp_path):
         assert check_graph_params(params_files("realtime", str(CONFIG)) + [str(f)], GRAPH) \
             is None, f
     assert write_tuned([str(tmp_path / "missing.json"), str(tmp_path)]) == 2
+
+
+def test_tuned_settings_say_whether_evaluate_tuned_theta_or_was_given_it(tmp_path):
+    """A results.json of ``evaluate --params-file`` evaluated a Theta it was given: the
+    params files' headers must not call that Theta tuned by the run."""
+    import json
+
+    from dh_tracker_tuning.evaluation.tuned_configs import main as write_tuned
+
+    data = json.loads((CONFIG.parent / "docs/reproduction/medium/results.json").read_text())
+    for given, folder in (("", "tuned"), ("/somewhere/theta.json", "given")):
+        data["options"]["params_file"] = given
+        results = tmp_path / f"{folder}.json"
+        results.write_text(json.dumps(data))
+        assert write_tuned([str(results), str(tmp_path / folder)]) == 0
+        headers = {f.read_text().splitlines()[0] for f in (tmp_path / folder).glob("*.yaml")}
+        assert headers
+        for header in headers:
+            assert ("tuned by evaluate (budget" in header) == (not given), header
+            assert ("given to evaluate (--params-file theta.json;" in header) == bool(given)
