@@ -330,3 +330,43 @@ def test_figure_titles_name_where_theta_came_from():
     assert cli._theta_source(pl.EvaluateOptions(budget="paper", max_iter=30)) == \
         "budget 'paper', ≤ 30 PSO iterations"
     assert cli._theta_source(pl.EvaluateOptions(budget="medium")) == "budget 'medium'"
+
+
+def test_start_params_file_seeds_the_first_swarm(tmp_path, tiny, monkeypatch):
+    """``--start-params-file``: the tuning runs, from a base whose Theta is the given one
+    (Algorithm 1 puts the base's Theta into its first swarm); the row records the start."""
+    from dh_tracker_tuning.core.evaluator import config_to_theta
+
+    start = [30.0, 1100.0, 18.0, 900.0, 80.0]
+    params = tmp_path / "start.json"
+    params.write_text(json.dumps({"halves": {"1": start}}))
+    bases = []
+
+    def spy(base, *args, **kwargs):
+        bases.append(config_to_theta(base))
+        return real_tune(base, *args, **kwargs)
+
+    real_tune = pl.tune
+    monkeypatch.setattr(pl, "tune", spy)
+    options = _options(tmp_path / "o", diffusions=(1.0,), estimators=("halves",),
+                       start_params_file=str(params))
+    options.check()
+    rows = pl.run_evaluation(options)
+    assert len(bases) == 1 and np.allclose(bases[0], start)
+    assert rows[0]["tuning"]["source"] == "tune" and rows[0]["tuning"]["start"] == start
+    # a different start is a different result (its own checkpoint key)
+    assert options.key() != _options(tmp_path / "o", diffusions=(1.0,),
+                                     estimators=("halves",)).key()
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--start-params-file", "missing.json"], "start_params_file = 'missing.json' does not exist"),
+    (["--start-params-file", "START", "--params-file", "START"], "expected one: a start"),
+])
+def test_bad_start_params_file_gives_one_line(tmp_path, capsys, monkeypatch, extra, message):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "START").write_text(json.dumps({"halves": {"1": [22.5, 1200, 15, 970, 62]}}))
+    code = cli.main(["--out", "o", "--no-progress", "--estimators", "halves",
+                     "--diffusions", "1", *extra])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and message in err[0], err

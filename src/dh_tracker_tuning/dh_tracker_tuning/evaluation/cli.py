@@ -52,6 +52,9 @@ def _parser() -> argparse.ArgumentParser:
                    "OUT/episodes)")
     p.add_argument("--params-file", default=d.params_file,
                    help="results.json or JSON {estimator: {D: Theta}}: skip tuning")
+    p.add_argument("--start-params-file", default=d.start_params_file,
+                   help="results.json or JSON {estimator: {D: Theta}}: tune, with this Theta "
+                   "in the first swarm (e.g. the optimum at another loop delay)")
     p.add_argument("--trajectories", default=d.trajectories,
                    help="brownian, drift, confined, or a .npy (N,K,3) / .csv "
                    "(traj,x_nm,y_nm,z_nm) file")
@@ -165,6 +168,7 @@ def main(argv: list[str] | None = None) -> int:
             budget=args.budget, max_iter=args.max_iter,
             estimators=tuple(x.strip() for x in args.estimators.split(",") if x.strip()),
             episodes=args.episodes, params_file=args.params_file,
+            start_params_file=args.start_params_file,
             trajectories=args.trajectories,
             drift_nm_per_s=_floats(args.drift_nm_per_s, "drift_nm_per_s"),  # type: ignore
             trap_radius_nm=args.trap_radius_nm, match_budget=not args.no_match_budget,

@@ -97,6 +97,8 @@ class EvaluateOptions:
     estimators: tuple[str, ...] = ("halves", "ml")
     episodes: str = ""            # directory with d_<D>um2_per_s/ bag folders; "" = write them
     params_file: str = ""         # results.json or a JSON {estimator: {D: Theta}}: no tuning
+    #: the same kinds of file: its Theta starts the tuning (a particle of the first swarm)
+    start_params_file: str = ""
     trajectories: str = "brownian"
     drift_nm_per_s: tuple[float, float, float] = (2000.0, 0.0, 500.0)
     trap_radius_nm: float = 300.0
@@ -176,6 +178,16 @@ class EvaluateOptions:
         for estimator in self.estimators if self.params_file else ():
             for d in self.diffusions:       # every Theta there and well formed, before any work
                 theta_from_params_file(self, estimator, d)
+        if self.start_params_file and self.params_file:
+            raise OptionError(f"start_params_file = {self.start_params_file!r} with params_file "
+                              f"= {self.params_file!r}; expected one: a start for the tuning "
+                              "or a Theta that replaces it")
+        if self.start_params_file and not Path(self.start_params_file).is_file():
+            raise OptionError(f"start_params_file = {self.start_params_file!r} does not exist; "
+                              "expected a results.json or a JSON {estimator: {D: Theta}}")
+        for estimator in self.estimators if self.start_params_file else ():
+            for d in self.diffusions:
+                theta_from_file(self.start_params_file, estimator, d, "start_params_file")
 
     def tuning_budget(self) -> Budget:
         """The budget, with ``max_iter`` in place of its iteration cap when given."""
@@ -188,8 +200,9 @@ class EvaluateOptions:
         for name in ("out", "diffusions", "estimators", "executor", "workers",
                      "dask_scheduler_address", "fig4_d"):
             fields.pop(name)
-        if not fields["delay_scans"]:
-            fields.pop("delay_scans")       # (the keys of results made before it existed)
+        for name in ("delay_scans", "start_params_file"):
+            if not fields[name]:
+                fields.pop(name)            # (the keys of results made before they existed)
         return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -273,7 +286,14 @@ def theta_from_params_file(options: EvaluateOptions, estimator: str, d: float) -
     """Theta for (estimator, D) from ``options.params_file``; None without a params file."""
     if not options.params_file:
         return None
-    data = read_params_file(options.params_file)
+    return theta_from_file(options.params_file, estimator, d)
+
+
+def theta_from_file(path: str, estimator: str, d: float, option: str = "params_file"
+                    ) -> np.ndarray:
+    """Theta for (estimator, D) from a results.json or a JSON {estimator: {D: Theta}};
+    OptionError naming ``option`` and the file when it has none or is malformed."""
+    data = read_params_file(path)
     try:
         if data.get("format") == RESULTS_FORMAT:
             pairs = [(row["D"], row["theta"]) for row in data["results"]
@@ -287,10 +307,10 @@ def theta_from_params_file(options: EvaluateOptions, estimator: str, d: float) -
                     raise ValueError(f"Theta at D = {d:g} has shape {theta.shape}, not (5,)")
                 return theta
     except (KeyError, TypeError, AttributeError, ValueError) as exc:
-        raise OptionError(f"params_file = {options.params_file!r} is malformed "
+        raise OptionError(f"{option} = {path!r} is malformed "
                           f"({type(exc).__name__}: {exc}); expected a results.json or a JSON "
                           "{estimator: {D: [G, R, n, r_scan, k3]}}") from None
-    raise OptionError(f"params_file = {options.params_file!r} has no Theta for estimator "
+    raise OptionError(f"{option} = {path!r} has no Theta for estimator "
                       f"{estimator!r} at D = {d:g}; expected one per (estimator, D)")
 
 
@@ -346,6 +366,10 @@ def evaluate_one(options: EvaluateOptions, estimator: str, d: float, out: Path,
     if theta is None:
         train = training_episodes(options, d, out)
         base = _base(d, options, estimator, b.train_duration_s)
+        if options.start_params_file:   # Algorithm 1 seeds its first swarm with base's Theta
+            start = theta_from_file(options.start_params_file, estimator, d, "start_params_file")
+            base = theta_to_config(start, base)
+            tuning["start"] = start.tolist()
         cfg = _tune_config(options, estimator)
 
         def cb(p: Any) -> None:
