@@ -51,9 +51,11 @@ import rclpy
 import yaml
 from benchlib import ROOT, cpu_seconds, default_out
 
-from dh_tracker_bringup.graph import process_command, stop_processes
+from dh_tracker_bringup.graph import process_command, record_left_out, stop_processes
 from dh_tracker_bringup.graph_description import (
     LAYOUTS,
+    RECORDER,
+    ProcessSpec,
     params_files,
     process_env,
     processes,
@@ -121,11 +123,12 @@ def loadavg() -> str:
 def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
         py_spy: Path | None, nice: bool = True, priority: int = 0, seed: int = 0,
         diffusion: float = 1.0, extra_params: dict | None = None,
-        viewer: bool = False) -> dict:
+        viewer: bool = False, record: bool = False, busy: int = 0) -> dict:
     """One episode of one variant (with the live view's processes beside it when
-    ``viewer``); returns its numbers."""
+    ``viewer``, recorded as ``graph --record`` records when ``record``, beside ``busy``
+    busy processes); returns its numbers."""
     tag = (f"{layout}_{executor}{'' if nice else '_flat'}_{mode}_p{priority}"
-           f"{'_viewer' if viewer else ''}")
+           f"{'_viewer' if viewer else ''}{'_record' if record else ''}_b{busy}")
     profile = tmp / tag
     env = dict(os.environ, ROS_DOMAIN_ID=os.environ.get("DH_BENCH_DOMAIN", "91"),
                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", DH_TRACKER_EXECUTOR=executor,
@@ -141,8 +144,19 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
         "instrument": {"episode_duration_s": duration_s, "seed": seed,
                        "diffusion_um2_per_s": diffusion},
         "supervisor": {"end_episode_on_loss": False}}
-    if viewer:        # the viewers' photon_scan subscriptions: still wait for the others
-        params["instrument"]["min_scan_subscribers"] = 2 + viewer_scan_subscribers()
+    if viewer or record:  # their photon_scan subscriptions: still wait for the others
+        params["instrument"]["min_scan_subscribers"] = (
+            2 + (viewer_scan_subscribers() if viewer else 0) + record)
+    bag = tmp / f"{tag}_bag"
+    if record:        # what graph --record runs: the loop's topics, photon_scan last
+        left_out = record_left_out(mode, False)
+        params["recorder"] = {
+            "output": str(bag), "subscribe_last": "/photon_scan",
+            "subscribe_last_after": ",".join(
+                t for t in ("/stage/command", "/tracker/estimate", "/episode/result",
+                            "/particle/ground_truth", "/episode/event", "/stage/state")
+                + (("/clock",) if mode == "lockstep" else ()) if t not in left_out),
+            "exclude_topics": ",".join(("/rosout", "/parameter_events") + left_out)}
     for node, values in (extra_params or {}).items():
         params.setdefault(node, {}).update(values)
     override.write_text(yaml.safe_dump({n: {"ros__parameters": v} for n, v in params.items()}))
@@ -155,6 +169,8 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
     loop_names = set(procs)
     if viewer:
         procs.update({p.name: p for p in viewer_processes()})
+    if record:
+        procs["recorder"] = ProcessSpec((RECORDER,))
     running: dict[str, subprocess.Popen] = {}
     marks: dict[str, tuple[float, dict[str, float]]] = {}
 
@@ -178,8 +194,13 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
                              topics.EVENTS_QOS)
     load_before = loadavg()
     logs = {n: open(tmp / f"{tag}_{n}.log", "w") for n in procs}
+    busy_procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+                  for _ in range(busy)]
     for name, proc in procs.items():
-        running[name] = subprocess.Popen(process_command(proc, files,
+        # the recorder's own params file, then the run's overrides (as graph --record)
+        proc_files = (files[:-1] + [str(ROOT / "config/recorder.yaml"), files[-1]]
+                      if name == "recorder" else files)
+        running[name] = subprocess.Popen(process_command(proc, proc_files,
                                                          nice=(nice and priority == 0)
                                                          or name not in loop_names),
                                          env=dict(env, **process_env(proc, priority)),
@@ -206,6 +227,9 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
         if "end" in marks and results:
             break
         executor_.spin_once(timeout_sec=0.05)
+    for b in busy_procs:
+        b.kill()
+        b.wait()
     stop_processes(running.values(), timeout_s=10)
     for s in spies:
         s.wait(30)
@@ -215,7 +239,7 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
 
     timings = {f.stem: json.loads(f.read_text()) for f in sorted(profile.glob("*.json"))}
     out: dict = {"layout": layout, "executor": executor, "niceness": nice, "mode": mode,
-                 "viewer": viewer,
+                 "viewer": viewer, "record": record, "busy_processes": busy,
                  "realtime_priority": priority, "seed": seed, "diffusion_um2_per_s": diffusion,
                  "simulated_s": duration_s, "processes": list(procs),
                  "loadavg_before": load_before, "loadavg_after": loadavg(),
@@ -270,7 +294,24 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
                                                        "max_us") if k in lat}
         out["latency_us"]["answered_fraction"] = lat["n"] / max(1, inst.get("scans_sent", 1))
     out["callbacks_us"] = {n: t.get("callbacks", {}) for n, t in timings.items()}
+    if record:
+        out["bag"] = bag_counts(bag, timings)
     return out
+
+
+def bag_counts(bag: Path, timings: dict) -> dict:
+    """The bag's loop topics against what their publishers counted (the instrument's scans
+    published, lock-on repeats included; the tracker's scans used; the stage's states)."""
+    from dh_tracker_bag.core import BagError, BagReader
+    try:
+        with BagReader(bag) as reader:
+            counts = {t.topic: t.count for t in reader.topics()}
+    except BagError as error:
+        return {"error": str(error)}
+    published = {"/photon_scan": timings.get("instrument", {}).get("scans_published"),
+                 "/stage/command": timings.get("tracker", {}).get("scans_used"),
+                 "/stage/state": timings.get("stage", {}).get("states_published")}
+    return {t: {"in_bag": counts.get(t, 0), "published": n} for t, n in published.items()}
 
 
 def summary_line(r: dict) -> str:
@@ -278,7 +319,10 @@ def summary_line(r: dict) -> str:
                                                             {}).items())
     lat = r.get("latency_us", {})
     variant = (f"{r['layout']}:{r['executor']}{'' if r['niceness'] else ':flat'}"
-               f"{'+viewer' if r.get('viewer') else ''}")
+               f"{'+viewer' if r.get('viewer') else ''}{'+record' if r.get('record') else ''}"
+               f"{'+busy' * min(1, r.get('busy_processes', 0))}")
+    bag = "".join(f"; {t} {c.get('in_bag')} in the bag of {c.get('published')}"
+                  for t, c in r.get("bag", {}).items() if isinstance(c, dict))
     head = f"{variant:>19s} {r['mode']:<8s}"
     lat_text = (f"latency p50 {lat.get('p50_us', float('nan')):.0f} "
                 f"p99 {lat.get('p99_us', float('nan')):.0f} "
@@ -301,8 +345,9 @@ def summary_line(r: dict) -> str:
             f"({r.get('deadline_misses_per_1e4', float('nan')):.1f} per 10^4 scans), "
             f"dropped {r.get('scans_dropped')}; "
             f"CPU {cpu}, {r.get('cpu_us_per_scan', float('nan')):.0f} us per scan"
-            + (f" ({r.get('cpu_us_per_scan_graph', float('nan')):.0f} without the viewers)"
-               if r.get("viewer") else ""))
+            + (f" ({r.get('cpu_us_per_scan_graph', float('nan')):.0f} without the viewers"
+               f"{' and the recorder' if r.get('record') else ''})"
+               if r.get("viewer") or r.get("record") else "") + bag)
 
 
 def replay(profile: Path, gamma_nm: float = 500.0, window_s: float = 0.05,
@@ -358,6 +403,14 @@ def main() -> int:
                         help="off, on or off,on: each run without and/or with the live "
                              "view (tracker_viewer, sim_viewer) beside the graph; off,on "
                              "alternates them, so both see the same machine load")
+    parser.add_argument("--record", default="off",
+                        help="off, on or off,on: each run without and/or with the recorder "
+                             "beside the graph, recording what graph --record does (in real "
+                             "time the loop's topics); the bag is counted against the "
+                             "publishers' own counts")
+    parser.add_argument("--busy", type=int, default=0,
+                        help="busy processes (python3 -c 'while True: pass', nice 0) beside "
+                             "every run")
     parser.add_argument("--repeat", type=int, default=1,
                         help="run every variant, priority and viewer setting this often")
     parser.add_argument("--seed", type=int, default=0, help="episode seed")
@@ -379,6 +432,10 @@ def main() -> int:
     if not viewers or set(viewers) - {"off", "on"} or args.repeat < 1:
         parser.error(f"--viewer {args.viewer!r} --repeat {args.repeat}; expected off, on or "
                      "off,on and a repeat count >= 1")
+    records = [v.strip() for v in args.record.split(",") if v.strip()]
+    if not records or set(records) - {"off", "on"} or args.busy < 0:
+        parser.error(f"--record {args.record!r} --busy {args.busy}; expected off, on or "
+                     "off,on and a count >= 0")
     variants = [tuple(v.split(":")) for v in args.variants.split(",")]
     for v in variants:
         if not 2 <= len(v) <= 3 or v[0] not in LAYOUTS or v[1] not in ("events", "single") \
@@ -403,13 +460,14 @@ def main() -> int:
         for mode, duration in (("lockstep", args.lockstep_s), ("realtime", args.realtime_s)):
             if duration <= 0:
                 continue
-            for _, (layout, executor, *flat), priority, view in (
-                    (i, v, p, w) for i in range(args.repeat) for v in variants
-                    for p in (priorities if mode == "realtime" else [0]) for w in viewers):
+            for _, (layout, executor, *flat), priority, view, rec in (
+                    (i, v, p, w, c) for i in range(args.repeat) for v in variants
+                    for p in (priorities if mode == "realtime" else [0]) for w in viewers
+                    for c in records):
                 spy = args.py_spy if mode == "lockstep" else None
                 r = run(layout, executor, mode, duration, Path(tmp), spy, nice=not flat,
                         priority=priority, seed=args.seed, diffusion=args.diffusion_um2_per_s,
-                        viewer=view == "on")
+                        viewer=view == "on", record=rec == "on", busy=args.busy)
                 if mode == "realtime":
                     r["reference"] = reference
                 results["runs"].append(r)

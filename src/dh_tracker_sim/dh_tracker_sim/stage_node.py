@@ -185,7 +185,7 @@ class Stage(Node):
     def destroy_node(self) -> None:
         # what a recording of the run can be checked against
         self.get_logger().info(f"{self.states_published} stage/state messages published")
-        self._timing.write()
+        self._timing.write(states_published=self.states_published)
         super().destroy_node()
 
 
