@@ -167,15 +167,27 @@ def test_player_timing_rate_offset_and_remap(graph_harness, tmp_path, store):
                                                                   "geometry_msgs/msg/PointStamped"))
             w.write(d, 10**9 + i * period_ns, store.serialize_cdr(point_stamped(store, -i),
                                                                   "geometry_msgs/msg/PointStamped"))
-    arrivals: list[tuple[float, float]] = []
-    g.node.create_subscription(PointStamped, "/replayed",
-                               lambda m: arrivals.append((time.monotonic(), m.point.x)),
-                               topics.LOOP_QOS)
+    # The player's schedule is read from each message's source timestamp (when the
+    # player's writer sent it), not from when this busy test process got round to it:
+    # under load its executor thread fell 25 ms behind and caught up again, and that
+    # was measured as the player's error.
+    from dh_tracker_common.view import Tap
+    tap = Tap(g.node)
+    tap.subscribe(PointStamped, "/replayed", qos=topics.LOOP_QOS)
     g.listen(PointStamped, "/b", topics.LOOP_QOS)
     g.start("player", bag=str(bag), topics="/a", remap="/a:=/replayed", rate=2.0,
             start_offset_s=0.5, wait_for_subscribers=1, delay_s=1.0)
-    g.wait_for(lambda: len(arrivals) >= 150, 30, "150 replayed messages")
+    arrivals: list[tuple[float, float]] = []
+
+    def taken() -> int:
+        arrivals.extend((sent * 1e-9, m.point.x)
+                        for m, sent in tap.take_timed("/replayed", stamp="source_timestamp"))
+        return len(arrivals)
+
+    g.wait_for(lambda: taken() >= 150, 30, "150 replayed messages")
     time.sleep(0.3)
+    taken()
+    tap.destroy()
     xs = [x for _, x in arrivals]
     assert xs == [float(i) for i in range(50, 200)]   # offset 0.5 s skips 50; /a only
     assert g.received("/b") == []                     # not selected

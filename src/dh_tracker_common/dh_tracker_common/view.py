@@ -160,9 +160,11 @@ class Tap:
                     return out
                 out.append(got[0])
 
-    def take_timed(self, topic: str, limit: int = 1 << 30) -> list[tuple[Any, int]]:
+    def take_timed(self, topic: str, limit: int = 1 << 30, stamp: str = "received_timestamp"
+                   ) -> list[tuple[Any, int]]:
         """At most ``limit`` samples of ``topic``, oldest first, each with the time DDS
-        received it (``received_timestamp``, ns, system clock)."""
+        received it (``received_timestamp``, ns, system clock) or, with
+        ``stamp="source_timestamp"``, the time its writer published it."""
         sub = self._subs[topic]
         out = []
         with sub.handle:
@@ -170,7 +172,7 @@ class Tap:
                 got = sub.handle.take_message(sub.msg_type, sub.raw)
                 if got is None:
                     break
-                out.append((got[0], int(got[1]["received_timestamp"])))
+                out.append((got[0], int(got[1][stamp])))
         return out
 
     def newest(self, topic: str) -> Any | None:
