@@ -42,7 +42,12 @@ def free_port() -> int:
 
 async def watch(port: int, deadline_s: float) -> dict:
     """Connect (retrying while the server starts), wait for the marker channels, subscribe,
-    count the messages of each over WINDOW_S; returns what was seen."""
+    and listen until each channel has been heard for WINDOW_S (+ 2 LAG_S) after its own
+    first message; returns what was seen. Each channel's window starts with its own first
+    message: the two viewers are nice-10 processes beside a lockstep graph that takes both
+    cores, and one of them can start seconds after the other (one clean-clone run saw
+    /viewer/tracker begin after a window anchored at /viewer/sim's first message had
+    closed, while the bag recorded 497 of its messages)."""
     end = time.monotonic() + deadline_s
     while True:
         try:
@@ -56,8 +61,10 @@ async def watch(port: int, deadline_s: float) -> dict:
     seen: dict = {"channels": {}, "times": {}, "payloads": {}, "server": None}
     async with ws:
         subscribed: dict[int, str] = {}
-        window_end = None
-        while time.monotonic() < end and (window_end is None or time.monotonic() < window_end):
+        window_end: dict[str, float] = {}
+        while time.monotonic() < end and not (
+                len(window_end) == len(MARKER_TOPICS)
+                and time.monotonic() > max(window_end.values())):
             try:
                 frame = await asyncio.wait_for(ws.recv(), 1.0)
             except TimeoutError:
@@ -78,8 +85,8 @@ async def watch(port: int, deadline_s: float) -> dict:
             assert frame[0] == 1                       # opcode: message data
             sub_id, log_time_ns = struct.unpack_from("<IQ", frame, 1)
             topic = subscribed[sub_id]
-            if window_end is None:      # listen a little longer than the counted window
-                window_end = time.monotonic() + WINDOW_S + 2 * LAG_S
+            if topic not in window_end:     # a little longer than the counted window
+                window_end[topic] = time.monotonic() + WINDOW_S + 2 * LAG_S
             seen["times"].setdefault(topic, []).append(log_time_ns * 1e-9)
             seen["payloads"][topic] = bytes(frame[13:])
     return seen
