@@ -66,7 +66,10 @@ def test_instrument_contract(graph, impl):
 
     graph.node.create_subscription(PhotonScan, topics.PHOTON_SCAN, answer, topics.LOOP_QOS)
     graph.start(name, **params)
-    graph.wait_for(lambda: len(graph.received(topics.PHOTON_SCAN)) >= 200, 30, "200 scans")
+    # 200 distinct scans: a real-time instrument repeats the lock-on scan 0, so counting
+    # messages went on with 199 distinct ones when the timing batch outran the last scan
+    graph.wait_for(lambda: len({m.scan_index for m in graph.received(topics.PHOTON_SCAN)})
+                   >= 200, 30, "200 scans")
     graph.wait_for(lambda: sum(len(t.deadline_missed) for t in
                                graph.received(topics.LOOP_TIMING)) >= 200, 30, "loop timing")
     # (a real-time instrument repeats the lock-on scan 0, identical, until it is answered)
