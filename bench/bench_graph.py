@@ -49,9 +49,9 @@ from pathlib import Path
 
 import rclpy
 import yaml
-from benchlib import ROOT, cpu_seconds, default_out
+from benchlib import ROOT, bag_counts, busy_processes, cpu_seconds, default_out, per_thread_floor
 
-from dh_tracker_bringup.graph import process_command, record_left_out, stop_processes
+from dh_tracker_bringup.graph import process_command, recorder_overrides, stop_processes
 from dh_tracker_bringup.graph_description import (
     LAYOUTS,
     RECORDER,
@@ -67,23 +67,6 @@ from dh_tracker_common import topics
 from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult
 
 DEFAULT_VARIANTS = "separate:events,single:events"
-
-
-def per_thread_floor() -> float | None:
-    """Photon samples per second of bench_evaluator's arithmetic floor, one thread (M/s)."""
-    try:
-        import numpy as np
-        from bench_evaluator import floor_call
-    except Exception:
-        return None
-    rng = np.random.default_rng(1)
-    call = floor_call(rng.uniform(1.0, 25.0, 10_000), 2_000_000)
-    best = float("inf")
-    for _ in range(5):
-        t0 = time.perf_counter()
-        call()
-        best = min(best, time.perf_counter() - t0)
-    return 2_000_000 / best * 1e-6
 
 
 def busiest_others(own: set[int], n: int = 4) -> list[str]:
@@ -148,15 +131,8 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
         params["instrument"]["min_scan_subscribers"] = (
             2 + (viewer_scan_subscribers() if viewer else 0) + record)
     bag = tmp / f"{tag}_bag"
-    if record:        # what graph --record runs: the loop's topics, photon_scan last
-        left_out = record_left_out(mode, False)
-        params["recorder"] = {
-            "output": str(bag), "subscribe_last": "/photon_scan",
-            "subscribe_last_after": ",".join(
-                t for t in ("/stage/command", "/tracker/estimate", "/episode/result",
-                            "/particle/ground_truth", "/episode/event", "/stage/state")
-                + (("/clock",) if mode == "lockstep" else ()) if t not in left_out),
-            "exclude_topics": ",".join(("/rosout", "/parameter_events") + left_out)}
+    if record:        # what graph --record runs
+        params["recorder"] = recorder_overrides(str(bag), mode)
     for node, values in (extra_params or {}).items():
         params.setdefault(node, {}).update(values)
     override.write_text(yaml.safe_dump({n: {"ros__parameters": v} for n, v in params.items()}))
@@ -194,42 +170,38 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
                              topics.EVENTS_QOS)
     load_before = loadavg()
     logs = {n: open(tmp / f"{tag}_{n}.log", "w") for n in procs}
-    busy_procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
-                  for _ in range(busy)]
-    for name, proc in procs.items():
-        # the recorder's own params file, then the run's overrides (as graph --record)
-        proc_files = (files[:-1] + [str(ROOT / "config/recorder.yaml"), files[-1]]
-                      if name == "recorder" else files)
-        running[name] = subprocess.Popen(process_command(proc, proc_files,
-                                                         nice=(nice and priority == 0)
-                                                         or name not in loop_names),
-                                         env=dict(env, **process_env(proc, priority)),
-                                         stdout=logs[name], stderr=subprocess.STDOUT)
-    others = busiest_others({p.pid for p in running.values()} | {os.getpid()})
-    instrument = next(n for n, p in procs.items() if any(s.name == "instrument"
-                                                         for s in p.nodes))
-    spies = []
-    executor_ = rclpy.executors.SingleThreadedExecutor(context=context)
-    executor_.add_node(node)
-    deadline = time.monotonic() + duration_s * 20 + 60
-    while running[instrument].poll() is None and time.monotonic() < deadline:
-        executor_.spin_once(timeout_sec=0.05)
-        sample_cpu()
-        if py_spy is not None and "start" in marks and not spies:
-            py_spy.mkdir(parents=True, exist_ok=True)
-            spies = [subprocess.Popen(
-                ["py-spy", "record", "--pid", str(p.pid), "--rate", "250", "--format", "raw",
-                 "--duration", str(max(1, int(min(duration_s, 10)))), "--nonblocking",
-                 "-o", str(py_spy / f"{tag}_{n}.txt")],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-                for n, p in running.items()]
-    for _ in range(40):                       # the end event may still be in flight
-        if "end" in marks and results:
-            break
-        executor_.spin_once(timeout_sec=0.05)
-    for b in busy_procs:
-        b.kill()
-        b.wait()
+    with busy_processes(busy):
+        for name, proc in procs.items():
+            # the recorder's own params file, then the run's overrides (as graph --record)
+            proc_files = (files[:-1] + [str(ROOT / "config/recorder.yaml"), files[-1]]
+                          if name == "recorder" else files)
+            running[name] = subprocess.Popen(process_command(proc, proc_files,
+                                                             nice=(nice and priority == 0)
+                                                             or name not in loop_names),
+                                             env=dict(env, **process_env(proc, priority)),
+                                             stdout=logs[name], stderr=subprocess.STDOUT)
+        others = busiest_others({p.pid for p in running.values()} | {os.getpid()})
+        instrument = next(n for n, p in procs.items() if any(s.name == "instrument"
+                                                             for s in p.nodes))
+        spies = []
+        executor_ = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor_.add_node(node)
+        deadline = time.monotonic() + duration_s * 20 + 60
+        while running[instrument].poll() is None and time.monotonic() < deadline:
+            executor_.spin_once(timeout_sec=0.05)
+            sample_cpu()
+            if py_spy is not None and "start" in marks and not spies:
+                py_spy.mkdir(parents=True, exist_ok=True)
+                spies = [subprocess.Popen(
+                    ["py-spy", "record", "--pid", str(p.pid), "--rate", "250", "--format", "raw",
+                     "--duration", str(max(1, int(min(duration_s, 10)))), "--nonblocking",
+                     "-o", str(py_spy / f"{tag}_{n}.txt")],
+                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                    for n, p in running.items()]
+        for _ in range(40):                       # the end event may still be in flight
+            if "end" in marks and results:
+                break
+            executor_.spin_once(timeout_sec=0.05)
     stop_processes(running.values(), timeout_s=10)
     for s in spies:
         s.wait(30)
@@ -295,23 +267,17 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
         out["latency_us"]["answered_fraction"] = lat["n"] / max(1, inst.get("scans_sent", 1))
     out["callbacks_us"] = {n: t.get("callbacks", {}) for n, t in timings.items()}
     if record:
-        out["bag"] = bag_counts(bag, timings)
+        out["bag"] = bag_counts(bag, published_counts(timings))
     return out
 
 
-def bag_counts(bag: Path, timings: dict) -> dict:
-    """The bag's loop topics against what their publishers counted (the instrument's scans
-    published, lock-on repeats included; the tracker's scans used; the stage's states)."""
-    from dh_tracker_bag.core import BagError, BagReader
-    try:
-        with BagReader(bag) as reader:
-            counts = {t.topic: t.count for t in reader.topics()}
-    except BagError as error:
-        return {"error": str(error)}
-    published = {"/photon_scan": timings.get("instrument", {}).get("scans_published"),
-                 "/stage/command": timings.get("tracker", {}).get("scans_used"),
-                 "/stage/state": timings.get("stage", {}).get("states_published")}
-    return {t: {"in_bag": counts.get(t, 0), "published": n} for t, n in published.items()}
+def published_counts(timings: dict) -> dict[str, int | None]:
+    """What the loop topics' publishers counted in their timing files: the instrument's
+    scans published (lock-on repeats included), the tracker's scans answered, the stage's
+    states."""
+    return {"/photon_scan": timings.get("instrument", {}).get("scans_published"),
+            "/stage/command": timings.get("tracker", {}).get("scans_used"),
+            "/stage/state": timings.get("stage", {}).get("states_published")}
 
 
 def summary_line(r: dict) -> str:

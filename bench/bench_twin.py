@@ -19,7 +19,6 @@ machine's per-thread floor (bench_graph's).
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import re
@@ -30,7 +29,9 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from benchlib import ROOT, bag_complete, bag_counts, busy_processes, out_path, per_thread_floor
+from benchlib import parser as bench_parser
+
 GRAPH = ROOT / "install/dh_tracker_bringup/lib/dh_tracker_bringup/graph"
 FIELDS = {"tracking_time_s": r"tracking time T_track \[s\]\s+([\d.]+)",
           "error_xy_nm": r"E_xy \[nm\]\s+([\d.naN]+)",
@@ -76,31 +77,16 @@ def run_graph(mode: str, estimator: str, d: float, seed: int, duration_s: float,
         match = re.search(pattern, done.stdout)
         out[key] = float(match.group(1)) if match else None
     if record is not None:
-        from dh_tracker_bag.core import BagError, BagReader
         log = done.stdout + done.stderr
-        try:
-            with BagReader(record) as reader:
-                counts = {t.topic: t.count for t in reader.topics()}
-        except BagError as error:
-            counts = {"error": str(error)}
-        out["bag"] = {topic: {"in_bag": counts.get(topic, 0),
-                              "published": int(m.group(1)) if (m := re.search(pattern, log))
-                              else None}
-                      for topic, pattern in PUBLISHED.items()}
+        out["bag"] = bag_counts(record, {
+            topic: int(m.group(1)) if (m := re.search(pattern, log)) else None
+            for topic, pattern in PUBLISHED.items()})
         shutil.rmtree(record, ignore_errors=True)      # counted; 30 s of 2 kHz is ~20 MB
     return out
 
 
-def bag_complete(run: dict) -> bool:
-    """Every command and state the tracker and the stage published is in the bag."""
-    bag = run.get("bag", {})
-    return all(bag.get(t, {}).get("in_bag") == bag.get(t, {}).get("published") is not None
-               for t in ("/stage/command", "/stage/state"))
-
-
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser = bench_parser(__doc__.splitlines()[0], "twin")
     parser.add_argument("--diffusions", default="1,5,10", help="D values, um^2/s")
     parser.add_argument("--seeds", default="0-19", help="seeds, e.g. 0-19 or 0,3,5")
     parser.add_argument("--duration-s", type=float, default=30.0, help="episode length, s")
@@ -112,13 +98,10 @@ def main(argv: list[str] | None = None) -> int:
                              "folder) and count its bag against the publishers")
     parser.add_argument("--busy", type=int, default=0,
                         help="busy processes beside each real-time run")
-    parser.add_argument("--out", default="",
-                        help="results file (default: a new build/bench/twin_<UTC time>.json)")
     args = parser.parse_args(argv)
     if not GRAPH.exists():
         print(f"bench_twin: {GRAPH} missing; run `make build`", file=sys.stderr)
         return 2
-    from bench_graph import per_thread_floor
     floor = per_thread_floor()
     print(f"per-thread arithmetic floor: {floor or float('nan'):.1f} M photon samples/s; "
           f"{args.busy} busy processes beside each real-time run", flush=True)
@@ -130,16 +113,10 @@ def main(argv: list[str] | None = None) -> int:
             pairs = []
             for seed in _seeds(args.seeds):
                 load0 = _load()
-                busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
-                        for _ in range(args.busy)]
-                try:
+                with busy_processes(args.busy):
                     live = run_graph("realtime", estimator, d, seed, args.duration_s, None,
                                      args.timeout_s, bag_dir / f"{estimator}_{d:g}_{seed}"
                                      if args.record else None)
-                finally:
-                    for b in busy:
-                        b.kill()
-                        b.wait()
                 m = int(live["loop_delay_scans"] or 1)
                 twin = run_graph("lockstep", estimator, d, seed, args.duration_s, m,
                                  args.timeout_s)
@@ -165,15 +142,13 @@ def main(argv: list[str] | None = None) -> int:
                                            - p["twin"]["tracking_time_s"]) <= 1.0 / rate + 1e-9
                                        for p in ok),
                  "misses_per_1e5_scans": 1e5 * misses / scans if scans else None,
-                 "bags_complete": (sum(bag_complete(p["realtime"]) for p in pairs)
+                 "bags_complete": (sum(bag_complete(p["realtime"].get("bag", {})) for p in pairs)
                                    if args.record else None),
                  "load_range": [min(p["load_before"] for p in pairs),
                                 max(p["load_after"] for p in pairs)]}
             summary.append(s)
             print(json.dumps(s), flush=True)
-    out = Path(args.out or ROOT / "build/bench" / time.strftime("twin_%Y%m%dT%H%M%SZ.json",
-                                                               time.gmtime()))
-    out.parent.mkdir(parents=True, exist_ok=True)
+    out = out_path(args, "twin")
     out.write_text(json.dumps({"summary": summary, "rows": rows, "argv": sys.argv,
                                "cpus": os.cpu_count(), "busy_processes": args.busy,
                                "per_thread_floor_msamples_per_s": floor}, indent=1))

@@ -1,12 +1,16 @@
-"""What the benchmarks share: the source tree on sys.path, the machine's load, a process's
-CPU time, the paper's optimum Theta, and where results go."""
+"""What the benchmarks share: the source tree on sys.path, the machine's load and per-thread
+floor, a process's CPU time, busy processes to run beside a measurement, a bag counted
+against its publishers, the paper's optimum Theta, and where results go."""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import subprocess
 import sys
 import time
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +42,56 @@ def cpu_seconds(pid: int) -> float | None:
     except (OSError, IndexError):
         return None
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def per_thread_floor() -> float | None:
+    """Photon samples per second of bench_evaluator's arithmetic floor, one thread (M/s);
+    None where numba is missing. The best of 5 calls of 2 M samples."""
+    try:
+        from bench_evaluator import floor_call
+    except Exception:
+        return None
+    rng = np.random.default_rng(1)
+    call = floor_call(rng.uniform(1.0, 25.0, 10_000), 2_000_000)
+    best = float("inf")
+    for _ in range(5):
+        t0 = time.perf_counter()
+        call()
+        best = min(best, time.perf_counter() - t0)
+    return 2_000_000 / best * 1e-6
+
+
+@contextlib.contextmanager
+def busy_processes(n: int) -> Iterator[list[subprocess.Popen]]:
+    """``n`` busy processes (``python3 -c 'while True: pass'``, nice 0) for the duration of
+    the ``with`` block: the one-busy-process load a measurement states beside itself."""
+    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+    try:
+        yield procs
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
+
+
+def bag_counts(bag: Path, published: Mapping[str, int | None]) -> dict:
+    """Each topic of ``published`` as ``{"in_bag": messages in the bag, "published": what
+    its publisher counted}`` (None where it did not say); ``{"error": ...}`` for a bag that
+    cannot be read."""
+    from dh_tracker_bag.core import BagError, BagReader
+    try:
+        with BagReader(bag) as reader:
+            counts = {t.topic: t.count for t in reader.topics()}
+    except BagError as error:
+        return {"error": str(error)}
+    return {t: {"in_bag": counts.get(t, 0), "published": n} for t, n in published.items()}
+
+
+def bag_complete(counts: Mapping[str, dict], topics: tuple[str, ...] = (
+        "/stage/command", "/stage/state")) -> bool:
+    """Every message of ``topics`` their publishers counted is in the bag (``bag_counts``)."""
+    return all(counts.get(t, {}).get("published") is not None
+               and counts[t]["in_bag"] == counts[t]["published"] for t in topics)
 
 
 #: where a run's results go unless ``--out`` names a file: a fresh file outside the

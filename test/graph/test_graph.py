@@ -254,3 +254,21 @@ def test_layouts_place_every_node_once_and_leave_out_hardware_on_request():
     assert process_command(supervisor, [], nice=False)[0].endswith("supervisor")
     with pytest.raises(ValueError, match="layout = 'stacked'"):
         processes("stacked")
+
+
+def test_record_subscribes_photon_scan_last_and_leaves_out_the_per_scan_extras_in_real_time():
+    from dh_tracker_bringup.graph import recorder_overrides
+
+    lock = recorder_overrides("/b", "lockstep")
+    assert lock["subscribe_last"] == "/photon_scan" and "exclude_topics" not in lock
+    assert {"/clock", "/particle/ground_truth", "/tracker/estimate", "/stage/state"} <= set(
+        lock["subscribe_last_after"].split(","))
+    real = recorder_overrides("/b", "realtime")
+    excluded = real["exclude_topics"].split(",")
+    assert {"/particle/ground_truth", "/tracker/estimate", "/rosout"} <= set(excluded)
+    waits = real["subscribe_last_after"].split(",")
+    assert not set(waits) & set(excluded) and "/clock" not in waits and "/stage/state" in waits
+    everything = recorder_overrides("/b", "realtime", record_all=True)
+    assert "exclude_topics" not in everything
+    hardware = recorder_overrides("/b", "realtime", sim_hardware=False)
+    assert hardware["subscribe_last_after"].split(",") == ["/stage/command", "/episode/result"]

@@ -191,6 +191,29 @@ def record_left_out(clock_mode: str, record_all: bool) -> tuple[str, ...]:
     return ("/particle/ground_truth", "/tracker/estimate")
 
 
+#: what the recorder never records unless asked for (its own default, dh_tracker_bag)
+_RECORDER_EXCLUDED = ("/rosout", "/parameter_events")
+
+
+def recorder_overrides(output: str, clock_mode: str, sim_hardware: bool = True,
+                       record_all: bool = False) -> dict[str, object]:
+    """The recorder's parameters for ``graph --record``: the topics of
+    :func:`record_left_out` excluded, and ``/photon_scan`` subscribed last, once every
+    other topic of the episode is, so that every topic is recorded from scan 0 (the first
+    scan waits for the recorder's photon_scan subscription)."""
+    left_out = record_left_out(clock_mode, record_all)
+    first = ["/stage/command", "/tracker/estimate", "/episode/result"]
+    if sim_hardware:
+        first += ["/particle/ground_truth", "/episode/event", "/stage/state"]
+        first += ["/clock"] if clock_mode == "lockstep" else []
+    params: dict[str, object] = {
+        "output": output, "subscribe_last": "/photon_scan",
+        "subscribe_last_after": ",".join(t for t in first if t not in left_out)}
+    if left_out:
+        params["exclude_topics"] = ",".join(_RECORDER_EXCLUDED + left_out)
+    return params
+
+
 def exit_description(code: int) -> str:
     """``code 1`` or ``SIGKILL (signal 9)`` for a Popen return code."""
     if code < 0:
@@ -258,20 +281,9 @@ def main(argv: list[str] | None = None) -> int:
         overrides["foxglove"] = {"port": args.foxglove}
     rec_files = files + [os.path.join(os.path.dirname(files[0]), "recorder.yaml")]
     if args.record:
-        # The first scan waits for the recorder's photon_scan subscription, and the
-        # recorder subscribes photon_scan last: every topic is recorded from scan 0.
-        left_out = record_left_out(args.clock_mode, args.record_all)
-        first = ["/stage/command", "/tracker/estimate", "/episode/result"]
-        if not args.no_sim_hardware:
-            first += ["/particle/ground_truth", "/episode/event", "/stage/state"]
-            first += ["/clock"] if args.clock_mode == "lockstep" else []
-        overrides["recorder"] = {"output": os.path.abspath(args.record),
-                                 "subscribe_last": "/photon_scan",
-                                 "subscribe_last_after": ",".join(
-                                     t for t in first if t not in left_out)}
-        if left_out:
-            overrides["recorder"]["exclude_topics"] = ",".join(
-                ("/rosout", "/parameter_events") + left_out)
+        overrides["recorder"] = recorder_overrides(
+            os.path.abspath(args.record), args.clock_mode,
+            sim_hardware=not args.no_sim_hardware, record_all=args.record_all)
     if overrides:
         tmp = tempfile.mkdtemp(prefix="dh_graph_")
         extra = write_overrides(os.path.join(tmp, "overrides.yaml"), overrides)
