@@ -56,6 +56,7 @@ from dh_tracker_bringup.graph_description import (
     LAYOUTS,
     RECORDER,
     ProcessSpec,
+    min_scan_subscribers,
     params_files,
     process_env,
     processes,
@@ -127,9 +128,9 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
         "instrument": {"episode_duration_s": duration_s, "seed": seed,
                        "diffusion_um2_per_s": diffusion},
         "supervisor": {"end_episode_on_loss": False}}
-    if viewer or record:  # their photon_scan subscriptions: still wait for the others
-        params["instrument"]["min_scan_subscribers"] = (
-            2 + (viewer_scan_subscribers() if viewer else 0) + record)
+    if viewer or record:  # their photon_scan subscriptions: wait for them too
+        params["instrument"]["min_scan_subscribers"] = min_scan_subscribers(
+            mode, recorder=record, viewers=viewer_scan_subscribers() if viewer else 0)
     bag = tmp / f"{tag}_bag"
     if record:        # what graph --record runs
         params["recorder"] = recorder_overrides(str(bag), mode)

@@ -3,6 +3,9 @@
 instrument:
   ros__parameters:
     clock_mode: realtime
+    # the tracker reads photon_scan; the supervisor reads loop/timing (100 Hz) instead
+    min_scan_subscribers: 1
+    min_timing_subscribers: 1
 stage:
   ros__parameters:
     clock_mode: realtime
@@ -27,13 +30,14 @@ tracker:
     k3_nm_per_rad: 100.0
     compensation_loop_gain_xy: 0.36    # a = K J: 0.24 per 2 nm/count, 0.07 per 62.19 nm/rad
     compensation_loop_gain_z: 0.113
-# In real time the supervisor regenerates the ground truth from the episode's seed: the
-# instrument then skips a 2 kHz publish nobody else needs (a recorder still gets it).
+# In real time the supervisor regenerates the ground truth from the episode's seed and
+# takes the scans' centres and counts from loop/timing: the instrument then skips a 2 kHz
+# publish nobody else needs (a recorder still gets it), and no 2 kHz stream goes to a
+# process off the loop (a reader at normal scheduling that fell behind made the loop's
+# writers repair it in bursts: stalls of 20-200 ms).
 supervisor:
   ros__parameters:
     truth_from_seed: true
-    # it needs every scan; on a loaded machine it may fall seconds behind the 2 kHz loop
-    scan_queue_depth: 20000
 # The live view likewise (graph --viewer): its particle from the seed, so that it does not
 # make the instrument publish the ground truth at 2 kHz.
 sim_viewer:

@@ -140,3 +140,53 @@ def test_realtime_smoke_slow_particle_is_held(graph, layout):
     warnings = [line for line in done.stderr.splitlines() if "real-time set-up refused" in line]
     assert len(warnings) <= 4
 
+
+
+def test_realtime_supervisor_accounts_the_scans_from_loop_timing_alone(graph):
+    """In real time (truth_from_seed) the supervisor reads no 2 kHz topic: each loop/timing
+    entry carries its scan's centre and total count, exactly those of the photon_scan it
+    times, and the supervisor's result is the one the scans themselves give (the truth
+    regenerated from the seed, as the instrument draws it)."""
+    from dh_tracker_msgs.msg import LoopTiming
+    from dh_tracker_sim.core.metrics import MetricsAccumulator
+    from dh_tracker_sim.core.physics import brownian_trajectory_nm
+
+    seed, duration_s, d_um2 = 9, 0.5, 0.05
+    graph.listen(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
+    graph.listen(LoopTiming, topics.LOOP_TIMING, topics.LOOP_QOS)
+    graph.listen(EpisodeResult, topics.EPISODE_RESULT, topics.EVENTS_QOS)
+    graph.start("supervisor", truth_from_seed=True)
+    graph.start("stage", clock_mode="realtime", command_queue_depth=1)
+    graph.start("tracker", scan_queue_depth=1, loop_delay_scans=1)
+    graph.start("instrument", clock_mode="realtime", seed=seed, episode_duration_s=duration_s,
+                loop_delay_scans=1,
+                diffusion_um2_per_s=d_um2, min_scan_subscribers=2, min_timing_subscribers=2,
+                lock_on_scans=5)
+    graph.wait_for(lambda: graph.received(topics.EPISODE_RESULT), 60, "the episode result")
+    readers = {i.node_name for i in graph.node.get_subscriptions_info_by_topic(
+        "/" + topics.PHOTON_SCAN)}
+    assert "supervisor" not in readers and "tracker" in readers
+    graph.wait_for(lambda: sum(len(b.deadline_missed) for b in graph.received(
+        topics.LOOP_TIMING)) >= 1000 and len({m.scan_index for m in graph.received(
+        topics.PHOTON_SCAN)}) >= 1000, 10, "every scan and its timing")
+    scans = {m.scan_index: m for m in graph.received(topics.PHOTON_SCAN)}
+    timed = {}
+    for batch in graph.received(topics.LOOP_TIMING):
+        assert batch.points_per_scan == len(scans[0].counts)
+        for i in range(len(batch.deadline_missed)):
+            timed[batch.first_scan_index + i] = (
+                (batch.scan_centre_x[i], batch.scan_centre_y[i], batch.scan_centre_z[i]),
+                batch.total_counts[i])
+    assert sorted(timed) == list(range(1000)) and set(scans) == set(timed)
+    for k, scan in scans.items():
+        c = scan.centre
+        assert timed[k] == ((c.x, c.y, c.z), sum(scan.counts)), k
+    centres = np.array([timed[k][0] for k in range(1000)]) * 1e9
+    truth = brownian_trajectory_nm(seed, 1000, d_um2, 5e-4, start_nm=centres[0])
+    acc = MetricsAccumulator(1, 500.0)
+    acc.add_scans(centres - truth, np.array([timed[k][1] for k in range(1000)]))
+    expected = acc.result(5e-4, len(scans[0].counts), 1.0)
+    result = graph.received(topics.EPISODE_RESULT)[0]
+    assert not result.lost and result.scans == 1000
+    assert result.error_xy * 1e9 == pytest.approx(expected.error_xy_nm[0], rel=1e-9)
+    assert result.mean_counts_per_scan == pytest.approx(expected.mean_counts_per_scan[0])

@@ -37,7 +37,10 @@ def test_viewer_and_foxglove_start_off_the_loop(launch_stubs, mode):  # noqa: F8
     assert by_exe["tracker"].kwargs["parameters"] == plain["tracker"].kwargs["parameters"] \
         + [extra]
     overrides = yaml.safe_load(open(extra))
-    assert overrides["instrument"]["ros__parameters"]["min_scan_subscribers"] == 2 + 2
+    # photon_scan's readers: the tracker, in lockstep the supervisor (in real time it reads
+    # loop/timing), and the two viewers
+    readers = {"lockstep": 2, "realtime": 1}[mode] + 2
+    assert overrides["instrument"]["ros__parameters"]["min_scan_subscribers"] == readers
     assert overrides["foxglove"]["ros__parameters"]["port"] == 8799
     files = plain["tracker"].kwargs["parameters"] + [extra]
     for proc in viewer_processes() + [ProcessSpec((FOXGLOVE,))]:

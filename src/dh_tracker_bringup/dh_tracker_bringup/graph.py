@@ -35,6 +35,7 @@ from .graph_description import (
     NodeSpec,
     ProcessSpec,
     check_graph_params,
+    min_scan_subscribers,
     params_files,
     process_env,
     processes,
@@ -271,11 +272,11 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
             return 2
     if args.record or viewers:
-        # The recorder and the viewers also subscribe photon_scan: the first scan still
-        # waits for the tracker and the supervisor.
-        instrument["min_scan_subscribers"] = (2 + bool(args.record)
-                                              + (viewer_scan_subscribers(sim) if viewers
-                                                 else 0))
+        # The recorder and the viewers also subscribe photon_scan: the first scan waits
+        # for them too.
+        instrument["min_scan_subscribers"] = min_scan_subscribers(
+            args.clock_mode, recorder=bool(args.record),
+            viewers=viewer_scan_subscribers(sim) if viewers else 0)
     overrides: dict[str, dict[str, object]] = {"instrument": instrument} if instrument else {}
     if args.foxglove is not None:
         overrides["foxglove"] = {"port": args.foxglove}

@@ -36,6 +36,7 @@ __all__ = [
     "declared_parameters",
     "loop_delay_file",
     "loop_delay_scans",
+    "min_scan_subscribers",
     "params_file",
     "params_files",
     "process_env",
@@ -315,8 +316,16 @@ def viewer_processes(sim_hardware: bool = True) -> list[ProcessSpec]:
 
 def viewer_scan_subscribers(sim_hardware: bool = True) -> int:
     """photon_scan subscriptions the viewers add: the instrument's ``min_scan_subscribers``
-    grows by this much, so that it still waits for the tracker and the supervisor."""
+    grows by this much (:func:`min_scan_subscribers`)."""
     return len(viewer_processes(sim_hardware))
+
+
+def min_scan_subscribers(clock_mode: str, *, recorder: bool = False, viewers: int = 0) -> int:
+    """The instrument's ``min_scan_subscribers`` for a graph, so that its first scan waits
+    for every reader of photon_scan: the tracker, in lockstep the supervisor (in real time
+    it reads loop/timing instead), a recorder, and ``viewers`` viewer subscriptions
+    (:func:`viewer_scan_subscribers`)."""
+    return (2 if clock_mode == "lockstep" else 1) + int(recorder) + viewers
 
 
 def config_dir() -> str:

@@ -46,6 +46,7 @@ from dh_tracker_bringup.graph_description import (
     LAYOUTS,
     ProcessSpec,
     check_graph_params,
+    min_scan_subscribers,
     params_files,
     process_env,
     processes,
@@ -107,9 +108,10 @@ def _live_view(context, sim, files):
         return files, []
     overrides = {}
     if sim:
-        # the viewers also subscribe photon_scan: the instrument still waits for the
-        # tracker and the supervisor
-        overrides["instrument"] = {"min_scan_subscribers": 2 + viewer_scan_subscribers(sim)}
+        # the viewers also subscribe photon_scan: the instrument waits for them too
+        mode = LaunchConfiguration("clock_mode").perform(context)
+        overrides["instrument"] = {"min_scan_subscribers": min_scan_subscribers(
+            mode, viewers=viewer_scan_subscribers(sim))}
     if port:
         if not port.isdigit() or not 0 <= int(port) <= 65535:
             raise RuntimeError(f"foxglove_port = {port!r}; expected a port 0-65535")

@@ -102,6 +102,9 @@ INSTRUMENT_PARAMS = (
           "start only once min_scan_subscribers subscribe and a stage publishes"),
     Param("min_scan_subscribers", 2,
           "photon_scan subscribers to wait for (tracker and supervisor)", 0, 1000),
+    Param("min_timing_subscribers", 0,
+          "loop/timing subscribers to wait for (real time: the supervisor, which reads the "
+          "scans' centres and counts there)", 0, 1000),
     Param("resend_timeout_s", 0.5,
           "lockstep: re-publish the pending scan if no stage state answers within this time, s",
           1e-3, 60.0),
@@ -223,7 +226,11 @@ class Instrument(Node):
         self._batch_command = array("q")
         self._batch_missed: list[bool] = []
         self._batch_slack = array("d")
+        self._batch_centre = (array("d"), array("d"), array("d"))
+        self._batch_total = array("I")
         self._batch_stamp_ns = 0
+        #: the last scan published: its centre (nm) and total count, for its timing entry
+        self._last_scan: tuple[list[float] | tuple[float, ...], int] = ((0.0, 0.0, 0.0), 0)
         self._locking = False          # realtime: waiting for the lock-on round trip
         self._scan0_stamp_ns = -1
         self._lock_answers = 0          # realtime: lock-on round trips so far
@@ -400,6 +407,10 @@ class Instrument(Node):
         self._batch_command.append(command)
         self._batch_missed.append(missed)
         self._batch_slack.append(slack_s)
+        centre, total = self._last_scan
+        for axis, value in zip(self._batch_centre, centre, strict=True):
+            axis.append(value / 1e9)             # as photon_scan carries it
+        self._batch_total.append(total)
         if len(self._batch_missed) >= self._batch_size:
             self._flush_timing()
 
@@ -408,12 +419,17 @@ class Instrument(Node):
             return
         msg = LoopTiming(episode_index=max(self._episode, 0), first_scan_index=self._batch_first,
                          loop_delay_scans=self._delay, command_scan_index=self._batch_command,
-                         deadline_missed=self._batch_missed, slack=self._batch_slack)
+                         deadline_missed=self._batch_missed, slack=self._batch_slack,
+                         scan_centre_x=self._batch_centre[0], scan_centre_y=self._batch_centre[1],
+                         scan_centre_z=self._batch_centre[2], total_counts=self._batch_total,
+                         points_per_scan=self._scan.n_points)
         msg.header.stamp = ns_to_stamp(self._batch_stamp_ns)
         msg.header.frame_id = str(self._values["frame_id"])
         self._loop_timing_pub.publish(msg)
         self._batch_first = -1
         self._batch_command, self._batch_missed, self._batch_slack = array("q"), [], array("d")
+        self._batch_centre = (array("d"), array("d"), array("d"))
+        self._batch_total = array("I")
 
     def _publish_scan(self, stage: list[float] | None = None) -> None:
         """Measure and publish scan k at ``stage`` (default: the current stage position)."""
@@ -431,6 +447,7 @@ class Instrument(Node):
         else:
             counts = self._measure(self._seed, self._k, stage, particle)
         self._pre = None
+        self._last_scan = (stage, sum(counts))
         assert self._scan_cdr is not None and self._truth_cdr is not None
         data = self._scan_cdr.pack(sec, nanosec, self._k, self._episode,
                                    (stage[0] / 1e9, stage[1] / 1e9, stage[2] / 1e9), counts)
@@ -563,6 +580,8 @@ class Instrument(Node):
             return True
         wanted = int(self._values["min_scan_subscribers"])
         return (self.count_subscribers(topics.PHOTON_SCAN) >= wanted
+                and self.count_subscribers(topics.LOOP_TIMING)
+                >= int(self._values["min_timing_subscribers"])
                 # lockstep: the supervisor pairs scans with the ground truth; in real time
                 # it may regenerate the truth from the seed (truth_from_seed)
                 and (not self._lockstep

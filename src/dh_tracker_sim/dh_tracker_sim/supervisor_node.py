@@ -6,17 +6,17 @@ ground truth x_p[k] by stamp, accounts the tracking error with the same
 publishes ``episode/result`` when the episode ends or, with ``end_episode_on_loss``, as
 soon as |x_s - x_p| > gamma (then it asks the instrument to end the episode).
 
-With ``truth_from_seed`` (config/realtime.yaml) it does not subscribe to the ground truth:
-it regenerates the particle's trajectory from the episode's seed, D and duration (the
-start event) and its start (scan 0's centre: each episode starts with the particle at the
-scan centre), the same counter-based draws as the instrument's. That saves the instrument
-a 2 kHz publish and the supervisor a second wake-up per scan in real time. It then also
-accounts the scans in batches, every 10 ms (MetricsAccumulator.add_scans: a loss is found
-at most 10 ms later), and takes photon_scan in the same 10 ms batches from a subscription
-no executor spins (dh_tracker_common.view.Tap, reliable, ``scan_queue_depth`` deep, as CDR
-bytes unpacked by dh_tracker_common.core.cdr): no Python thread wakes per scan, so the
-per-scan work is a take, an unpack and four numbers. In lockstep it takes each scan raw in
-a callback (scans are paired with the ground truth as they come).
+With ``truth_from_seed`` (config/realtime.yaml) it reads neither the ground truth nor
+photon_scan: it regenerates the particle's trajectory from the episode's seed, D and
+duration (the start event) and its start (scan 0's centre: each episode starts with the
+particle at the scan centre), the same counter-based draws as the instrument's, and takes
+each scan's centre and total count from ``loop/timing``, the instrument's 100 Hz batches of
+20 scans, accounting each batch when it comes (MetricsAccumulator.add_scans: a loss is
+found at most one batch, 10 ms, later). No 2 kHz stream reaches it: a reader off the loop
+that falls behind at 2 kHz (this one runs at normal scheduling beside the loop's SCHED_FIFO
+processes) made the loop's writers repair it in bursts, and real-time runs stalled for
+20-200 ms (docs/performance.md). In lockstep it takes each scan raw in a callback and
+pairs it with the ground truth by stamp.
 
 The loop's timing (``loop/timing``, from the instrument) gives each episode's deadline
 misses: the result reports those among the tracked scans, the loop's declared delay and
@@ -48,7 +48,6 @@ from dh_tracker_common.params import (
     run_node,
     validate_changes,
 )
-from dh_tracker_common.view import Tap
 from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult, LoopTiming, PhotonScan
 
 from .core.metrics import MetricsAccumulator
@@ -62,12 +61,12 @@ SUPERVISOR_PARAMS = (
     Param("rate_hz", 2000.0, "scan rate of the instrument, Hz", 1.0, 1e5, read_only=True),
     Param("background_counts", 1.0, "N_B, to report the signal count rate per lobe", 0.0, 50.0),
     Param("scan_queue_depth", 1000,
-          "photon_scan messages kept for the supervisor while it is busy (it needs every "
-          "one; in real time on a loaded machine it may fall seconds behind)", 1, 1_000_000,
-          read_only=True),
+          "photon_scan messages kept for the supervisor while it is busy (lockstep: it needs "
+          "every one)", 1, 1_000_000, read_only=True),
     Param("truth_from_seed", False,
-          "regenerate the ground truth from the episode's seed instead of subscribing to "
-          "particle/ground_truth", read_only=True),
+          "regenerate the ground truth from the episode's seed and take the scans' centres "
+          "and counts from loop/timing, instead of subscribing to particle/ground_truth and "
+          "photon_scan", read_only=True),
 )
 
 
@@ -129,24 +128,17 @@ class Supervisor(Node):
         self._timing = timing = CallbackTiming.from_env(self.get_name())
         self._truth_from_seed = bool(self._values["truth_from_seed"])
         scan_qos = queue_qos(int(self._values["scan_queue_depth"]))
-        self._tap: Tap | None = None
-        if self._truth_from_seed:
-            # taken every 10 ms by _account_batches: no wake-up per scan
-            self._tap = Tap(self)
-            self._tap.subscribe(PhotonScan, topics.PHOTON_SCAN, raw=True, qos=scan_qos)
-        else:
+        if not self._truth_from_seed:
             self.create_subscription(PhotonScan, topics.PHOTON_SCAN,
                                      timing.wrap("on_scan", self._on_scan), scan_qos, raw=True)
-        if not self._truth_from_seed:
             self.create_subscription(PointStamped, topics.GROUND_TRUTH,
                                      timing.wrap("on_truth", self._on_truth), topics.LOOP_QOS)
+        self._warned_no_centres = False
         self.create_subscription(EpisodeEvent, topics.EPISODE_EVENT, self._on_event,
                                  topics.EVENTS_QOS)
         self.create_subscription(LoopTiming, topics.LOOP_TIMING, self._on_timing,
                                  topics.LOOP_QOS)
         self._end_client = self.create_client(Trigger, topics.END_EPISODE_SERVICE)
-        if self._truth_from_seed:
-            self.create_timer(0.01, self._account_batches)
         # Scans and ground truth arrive on separate topics: pair them by stamp, then account
         # them in scan order per episode, whatever order the messages came in.
         # Only what the metrics need is kept: positions in nm, total counts, points.
@@ -183,8 +175,32 @@ class Supervisor(Node):
                 if slack < 0.0:
                     episode.max_lateness_s = max(episode.max_lateness_s, -float(slack))
         episode.timed_through = max(episode.timed_through, first + len(msg.deadline_missed))
+        if self._truth_from_seed:
+            self._scans_from_timing(msg)
         if episode.waiting_result is not None:
             self._send_when_timed(episode, retry=False)
+
+    def _scans_from_timing(self, msg: LoopTiming) -> None:
+        """truth_from_seed: each scan of a loop/timing batch (its centre, its total count),
+        then the batch accounted."""
+        n = len(msg.deadline_missed)
+        xs, ys, zs, totals = (msg.scan_centre_x, msg.scan_centre_y, msg.scan_centre_z,
+                              msg.total_counts)
+        if not (len(xs) == len(ys) == len(zs) == len(totals) == n):
+            if not self._warned_no_centres:
+                self._warned_no_centres = True
+                self.get_logger().error(
+                    f"loop/timing of episode {msg.episode_index} has {len(xs)} scan centres "
+                    f"and {len(totals)} counts for {n} scans; truth_from_seed needs one of "
+                    "each per scan (an instrument that fills them): its scans are not "
+                    "accounted")
+            return
+        index, first, points = int(msg.episode_index), int(msg.first_scan_index), int(
+            msg.points_per_scan)
+        for i in range(n):
+            self._scan_from_seed(index, first + i, (xs[i] * 1e9, ys[i] * 1e9, zs[i] * 1e9),
+                                 int(totals[i]), points)
+        self._account_batches()
 
     def _finish(self, index: int, timer: Any) -> None:
         timer.cancel()
@@ -226,17 +242,6 @@ class Supervisor(Node):
                             (cx * 1e9, cy * 1e9, cz * 1e9), sum(counts), len(counts))
         self._match(key)
 
-    def _take_scans(self) -> None:
-        """truth_from_seed: the scans DDS kept since the last take."""
-        assert self._tap is not None
-        for data in self._tap.take(topics.PHOTON_SCAN):
-            msg = self._unpack(data)
-            if msg is not None:
-                cx, cy, cz = msg.centre_m
-                self._scan_from_seed(msg.episode_index, msg.scan_index,
-                                     (cx * 1e9, cy * 1e9, cz * 1e9), sum(msg.counts),
-                                     len(msg.counts))
-
     def _scan_from_seed(self, index: int, scan: int, centre: tuple[float, float, float],
                         total: int, n: int) -> None:
         episode = self._episode(index)
@@ -255,9 +260,7 @@ class Supervisor(Node):
         episode.pending[scan] = ((cx - px, cy - py, cz - pz), total, n)   # type: ignore[assignment]
 
     def _account_batches(self) -> None:
-        """truth_from_seed: take the scans that came, then account every episode's
-        consecutive pending scans at once."""
-        self._take_scans()
+        """truth_from_seed: account every episode's consecutive pending scans at once."""
         for index, episode in list(self._episodes.items()):
             if episode.published or episode.start is None or not episode.pending:
                 continue
@@ -401,8 +404,6 @@ class Supervisor(Node):
 
     def destroy_node(self) -> None:
         self._timing.write(episodes_published=len(self.results))
-        if self._tap is not None:
-            self._tap.destroy()
         super().destroy_node()
 
 
