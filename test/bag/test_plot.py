@@ -56,7 +56,11 @@ def hardware_bag(lockstep_bag, tmp_path_factory):
                 header=T["std_msgs/msg/Header"](stamp=stamp, frame_id=""), episode_index=0,
                 first_scan_index=first, loop_delay_scans=1,
                 command_scan_index=np.where(k >= 2, k - 2, -1).astype(np.int64),
-                deadline_missed=(k % 7 == 0), slack=np.where(k % 7 == 0, -1e-5, 2e-4))
+                deadline_missed=(k % 7 == 0), slack=np.where(k % 7 == 0, -1e-5, 2e-4),
+                # the simulator's scan centres and counts: a driver may leave them empty
+                scan_centre_x=np.zeros(0), scan_centre_y=np.zeros(0),
+                scan_centre_z=np.zeros(0), total_counts=np.zeros(0, dtype=np.uint32),
+                points_per_scan=0)
             writer.write(timing, WALL_S * 10**9 + int(first * 5e5),
                          store.serialize_cdr(msg, TIMING))
     return path
