@@ -69,6 +69,8 @@ async def watch(port: int, deadline_s: float) -> dict:
                 frame = await asyncio.wait_for(ws.recv(), 1.0)
             except TimeoutError:
                 continue
+            except websockets.exceptions.ConnectionClosed:
+                break                # the graph ended (its episode is over): what was seen
             if isinstance(frame, str):
                 op = json.loads(frame)
                 if op["op"] == "serverInfo":
