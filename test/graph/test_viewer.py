@@ -47,7 +47,9 @@ async def watch(port: int, deadline_s: float) -> dict:
     message: the two viewers are nice-10 processes beside a lockstep graph that takes both
     cores, and one of them can start seconds after the other (one clean-clone run saw
     /viewer/tracker begin after a window anchored at /viewer/sim's first message had
-    closed, while the bag recorded 497 of its messages)."""
+    closed, while the bag recorded 497 of its messages). A window can then outlast the
+    episode: when the graph ends, the server closes the connection and what was seen is
+    returned (a clean-clone run failed on the close)."""
     end = time.monotonic() + deadline_s
     while True:
         try:
