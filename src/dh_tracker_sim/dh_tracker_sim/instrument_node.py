@@ -528,12 +528,14 @@ class Instrument(Node):
             if self._lock_answers < int(self._values["lock_on_scans"]):
                 self._publish_scan()    # the lock-on scan again, identical
                 return
-            # The loop is closed: the episode's clock starts now (scan 1 is due now, scan k
-            # one period after scan k - 1); the pacing thread takes over.
+            # The loop is closed: the episode's clock starts now, scan 1 due one period
+            # later (scan k one period after scan k - 1); the pacing thread takes over.
+            # (With scan 1 due at once, the pacing thread's wake-up made it 160-340 us late
+            # and scan 3 missed its deadline in 5 of 6 episodes.)
             self._answers[0] = (now, position)
             self._locking = False
-            self._t0_steady_ns = now - period
-            self._t0_ns = self.get_clock().now().nanoseconds - period
+            self._t0_steady_ns = now
+            self._t0_ns = self.get_clock().now().nanoseconds
             self._time_scan(0, -1, False, math.nan)
             self._k = 1
             self._total_scans += 1
