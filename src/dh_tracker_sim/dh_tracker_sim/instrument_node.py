@@ -16,7 +16,7 @@ Clock modes (``clock_mode``):
   answering it comes back (re-sent every ``lock_timeout_s`` while none comes),
   ``lock_on_scans`` times, so the loop instrument -> tracker -> stage -> instrument is
   closed and warm before the particle moves. From then on scan j is due at
-  t_lock + (j - 1) T (T = 1 / rate_hz), stamped with that time, as a hardware photon
+  t_lock + j T (T = 1 / rate_hz), stamped with that time, as a hardware photon
   counter would produce it, and measured at the stage state answering scan
   max(0, j - 1 - m) if that state had arrived by scan j's due time (its *deadline*). If it
   had not, the scan is a **deadline miss**: counted, the stage held at the previous
