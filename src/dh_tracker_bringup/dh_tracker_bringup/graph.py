@@ -192,16 +192,14 @@ def record_left_out(clock_mode: str, record_all: bool) -> tuple[str, ...]:
     return ("/particle/ground_truth", "/tracker/estimate")
 
 
-#: what the recorder never records unless asked for (its own default, dh_tracker_bag)
-_RECORDER_EXCLUDED = ("/rosout", "/parameter_events")
-
-
 def recorder_overrides(output: str, clock_mode: str, sim_hardware: bool = True,
                        record_all: bool = False) -> dict[str, object]:
     """The recorder's parameters for ``graph --record``: the topics of
     :func:`record_left_out` excluded, and ``/photon_scan`` subscribed last, once every
     other topic of the episode is, so that every topic is recorded from scan 0 (the first
     scan waits for the recorder's photon_scan subscription)."""
+    from dh_tracker_bag.recorder_node import DEFAULT_EXCLUDED  # (imports rclpy)
+
     left_out = record_left_out(clock_mode, record_all)
     first = ["/stage/command", "/tracker/estimate", "/episode/result"]
     if sim_hardware:
@@ -211,7 +209,7 @@ def recorder_overrides(output: str, clock_mode: str, sim_hardware: bool = True,
         "output": output, "subscribe_last": "/photon_scan",
         "subscribe_last_after": ",".join(t for t in first if t not in left_out)}
     if left_out:
-        params["exclude_topics"] = ",".join(_RECORDER_EXCLUDED + left_out)
+        params["exclude_topics"] = ",".join(DEFAULT_EXCLUDED + left_out)
     return params
 
 
