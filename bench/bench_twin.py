@@ -29,7 +29,15 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchlib import ROOT, bag_complete, bag_counts, busy_processes, out_path, per_thread_floor
+from benchlib import (
+    ROOT,
+    bag_complete,
+    bag_counts,
+    busy_processes,
+    load,
+    out_path,
+    per_thread_floor,
+)
 from benchlib import parser as bench_parser
 
 GRAPH = ROOT / "install/dh_tracker_bringup/lib/dh_tracker_bringup/graph"
@@ -45,10 +53,6 @@ def _seeds(text: str) -> list[int]:
         a, _, b = part.partition("-")
         out += list(range(int(a), int(b) + 1)) if b else [int(a)]
     return out
-
-
-def _load() -> float:
-    return float(open("/proc/loadavg").read().split()[0])
 
 
 #: what the nodes log of their own output, to check a recording against
@@ -112,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         for d in [float(x) for x in args.diffusions.split(",")]:
             pairs = []
             for seed in _seeds(args.seeds):
-                load0 = _load()
+                load0 = load()[0]
                 with busy_processes(args.busy):
                     live = run_graph("realtime", estimator, d, seed, args.duration_s, None,
                                      args.timeout_s, bag_dir / f"{estimator}_{d:g}_{seed}"
@@ -121,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
                 twin = run_graph("lockstep", estimator, d, seed, args.duration_s, m,
                                  args.timeout_s)
                 row = {"estimator": estimator, "d_um2_per_s": d, "seed": seed, "realtime": live,
-                       "twin": twin, "load_before": load0, "load_after": _load()}
+                       "twin": twin, "load_before": load0, "load_after": load()[0]}
                 rows.append(row)
                 pairs.append(row)
                 bag = "".join(f", {t} {c['in_bag']} in the bag of {c['published']}"
