@@ -127,13 +127,13 @@ class Supervisor(Node):
                                                  topics.EVENTS_QOS)
         self._timing = timing = CallbackTiming.from_env(self.get_name())
         self._truth_from_seed = bool(self._values["truth_from_seed"])
+        self._warned_no_centres = False      # truth_from_seed: loop/timing without them
         scan_qos = queue_qos(int(self._values["scan_queue_depth"]))
         if not self._truth_from_seed:
             self.create_subscription(PhotonScan, topics.PHOTON_SCAN,
                                      timing.wrap("on_scan", self._on_scan), scan_qos, raw=True)
             self.create_subscription(PointStamped, topics.GROUND_TRUTH,
                                      timing.wrap("on_truth", self._on_truth), topics.LOOP_QOS)
-        self._warned_no_centres = False
         self.create_subscription(EpisodeEvent, topics.EPISODE_EVENT, self._on_event,
                                  topics.EVENTS_QOS)
         self.create_subscription(LoopTiming, topics.LOOP_TIMING, self._on_timing,
