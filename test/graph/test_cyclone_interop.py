@@ -47,9 +47,16 @@ def test_a_cyclone_participant_on_loopback_sees_the_graph(graph):
     assert published["rt/stage/command"] == "geometry_msgs::msg::dds_::PointStamped_"
     samples = seen["samples"]
     assert len(samples) >= 200
+    # the harness's reader is reliable but may run behind the instrument on a loaded
+    # machine: wait until it has taken the last scan the probe decoded
+    last = max(s["scan_index"] for s in samples)
+    graph.wait_for(lambda: graph.received(topics.PHOTON_SCAN)[-1].scan_index >= last, 60,
+                   f"the harness's reader to reach scan {last}")
     ours = {m.scan_index: m for m in graph.received(topics.PHOTON_SCAN)}
     compared = [s for s in samples if s["scan_index"] in ours]
-    assert len(compared) >= 100
+    assert len(compared) >= 100, (f"the probe decoded scans {samples[0]['scan_index']}.."
+                                  f"{last}, the harness has {len(ours)} from {min(ours)} "
+                                  f"to {max(ours)}")
     for s in compared:
         m = ours[s["scan_index"]]
         assert s["counts"] == list(m.counts) and s["angles"] == len(m.angles)
