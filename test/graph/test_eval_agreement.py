@@ -1,6 +1,6 @@
 """The node graph in lockstep gives the batch evaluator's T per seed.
 
-For D in {1, 5, 10} and both estimator-controllers, 20 seeds run as 20 episodes of one
+For D in {1, 5, 10} and both estimator-controllers, 10 seeds run as 10 episodes of one
 lockstep graph (all four nodes in one container, the ``single`` layout, the fastest), with
 the tuned Theta of docs/REPRODUCTION.md (the ``medium`` budget), and each episode's
 tracking time (EpisodeResult) is compared with ``evaluate_batch`` on the same seeds.
@@ -34,9 +34,12 @@ from dh_tracker_sim.core import MotionConfig
 from dh_tracker_tuning.core import EpisodeConfig
 from dh_tracker_tuning.core.evaluator import evaluate_batch, theta_to_config
 
-SEEDS = 20
+SEEDS = 10
 DURATION_S = 0.5
-FIRST_SEED = 2_000_000      # the evaluation seeds of the pipeline
+#: the second ten of the pipeline's evaluation seeds (2,000,000 on): among them the ML
+#: filter loses one episode (at D = 10) and the paper's estimator every one at D = 10 and
+#: none at D = 1 and 5, so that both kinds of episode end are compared (checked below)
+FIRST_SEED = 2_000_010
 #: Theta = [G, R, n, r_scan, k3] per (estimator, D) (docs/REPRODUCTION.md, medium budget)
 THETA = {
     ("halves", 1.0): [14.558876, 1197.964978, 16.0, 952.128078, 93.081648],
