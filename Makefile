@@ -35,7 +35,10 @@ venv: $(VENV_STAMP)
 
 $(VENV_STAMP): $(REQUIREMENTS)
 	$(PYTHON) -m venv $(VENV)
-	$(VENV)/bin/python -m pip install --disable-pip-version-check -q -r $(REQUIREMENTS)
+	@# --no-compile: the modules a run imports are byte-compiled when first imported; compiling
+	@# every installed module up front took ~10-30 s more of `make venv` on 2 cores
+	$(VENV)/bin/python -m pip install --disable-pip-version-check --no-compile -q \
+	  -r $(REQUIREMENTS)
 	@# colcon warns about an AMENT_PREFIX_PATH entry without local_setup.*;
 	@# these markers make it take the venv as an (empty) underlay instead.
 	@for s in sh bash zsh; do \
