@@ -56,13 +56,12 @@ from dh_tracker_bringup.graph_description import (
     LAYOUTS,
     RECORDER,
     ProcessSpec,
-    min_scan_subscribers,
+    instrument_waits,
     params_files,
     process_env,
     processes,
     selection_files,
     viewer_processes,
-    viewer_scan_subscribers,
 )
 from dh_tracker_common import topics
 from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult
@@ -128,9 +127,8 @@ def run(layout: str, executor: str, mode: str, duration_s: float, tmp: Path,
         "instrument": {"episode_duration_s": duration_s, "seed": seed,
                        "diffusion_um2_per_s": diffusion},
         "supervisor": {"end_episode_on_loss": False}}
-    if viewer or record:  # their photon_scan subscriptions: wait for them too
-        params["instrument"]["min_scan_subscribers"] = min_scan_subscribers(
-            mode, recorder=record, viewers=viewer_scan_subscribers() if viewer else 0)
+    if viewer or record:  # they read photon_scan or loop/timing from scan 0: wait for them
+        params["instrument"].update(instrument_waits(mode, recorder=record, viewers=viewer))
     bag = tmp / f"{tag}_bag"
     if record:        # what graph --record runs
         params["recorder"] = recorder_overrides(str(bag), mode)

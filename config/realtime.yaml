@@ -38,8 +38,8 @@ tracker:
 supervisor:
   ros__parameters:
     truth_from_seed: true
-# The live view likewise (graph --viewer): its particle from the seed, so that it does not
-# make the instrument publish the ground truth at 2 kHz.
+# The live view likewise (graph --viewer): its particle from the seed and its scan centres
+# from loop/timing, so that it reads no 2 kHz topic.
 sim_viewer:
   ros__parameters:
     truth_from_seed: true

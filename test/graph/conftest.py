@@ -49,6 +49,7 @@ EXECUTABLES = {
     "stage": INSTALL / "dh_tracker_sim/lib/dh_tracker_sim/stage",
     "tracker": INSTALL / "dh_tracker_control/lib/dh_tracker_control/tracker",
     "supervisor": INSTALL / "dh_tracker_sim/lib/dh_tracker_sim/supervisor",
+    "sim_viewer": INSTALL / "dh_tracker_sim/lib/dh_tracker_sim/sim_viewer",
 }
 
 

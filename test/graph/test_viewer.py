@@ -19,9 +19,11 @@ import time
 import pytest
 import yaml
 from conftest import INSTALL
+from geometry_msgs.msg import PointStamped, Vector3Stamped
 
 from dh_tracker_bag.core import BagReader
-from dh_tracker_common import view
+from dh_tracker_common import topics, view
+from dh_tracker_msgs.msg import PhotonScan
 
 websockets = pytest.importorskip("websockets")
 
@@ -150,3 +152,40 @@ def test_live_view_over_foxglove_in_the_graph_and_in_the_bag(graph, tmp_path):
     for topic in MARKER_TOPICS + ("/viewer/error", "/viewer/lobe_counts"):
         assert 0 < counts[topic] <= RATE_HZ * duration_s + 2, (topic, counts[topic])
     assert png.stat().st_size > 50_000 and f"wrote {png}" in out
+
+
+def test_the_sim_viewer_from_the_seed_shows_the_ground_truth(graph):
+    """truth_from_seed (real time's setting, here in a lockstep graph, which publishes the
+    ground truth to compare with): the sim_viewer's particle, regenerated from the
+    episode's seed and loop/timing's scan centres, is the instrument's ground truth.
+    Every viewer/error it publishes is particle - scan centre at the scan it is stamped
+    with."""
+    graph.listen(PointStamped, topics.GROUND_TRUTH, topics.LOOP_QOS)
+    graph.listen(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
+    graph.listen(Vector3Stamped, view.ERROR, view.VIEW_QOS)
+    graph.start("sim_viewer", truth_from_seed=True, display_rate_hz=50.0)
+    for name in ("stage", "tracker", "supervisor"):
+        graph.start(name)
+    # viewer/error is volatile: this test's reader must know the viewer's writer before the
+    # episode (a short one) starts
+    graph.wait_for(lambda: graph.node.count_publishers("/" + view.ERROR) >= 1, 60,
+                   "the sim_viewer's viewer/error")
+    # photon_scan: tracker, supervisor, this test; loop/timing: the sim_viewer (scan 0's
+    # batch carries the particle's start)
+    n_scans = 4000
+    instrument = graph.start("instrument", episode_duration_s=n_scans / 2000.0,
+                             min_scan_subscribers=3, min_timing_subscribers=1)
+    graph.wait_for(lambda: instrument.poll() is not None, 120, "the episode's end")
+    assert instrument.returncode == 0, graph.log("instrument")[-2000:]
+    graph.wait_for(lambda: len(graph.received(topics.PHOTON_SCAN)) >= n_scans, 30,
+                   "every scan at this test's reader")
+    stamp = lambda h: h.stamp.sec * 10**9 + h.stamp.nanosec  # noqa: E731
+    truths = {stamp(m.header): m.point for m in graph.received(topics.GROUND_TRUTH)}
+    centres = {stamp(m.header): m.centre for m in graph.received(topics.PHOTON_SCAN)}
+    errors = graph.received(view.ERROR)
+    # the viewer ticks at 50 Hz over a ~2 s episode; on a loaded machine, a few ticks at least
+    assert len(errors) >= 3, graph.log("sim_viewer")[-2000:]
+    for e in errors:
+        t, c = truths[stamp(e.header)], centres[stamp(e.header)]
+        assert (e.vector.x, e.vector.y, e.vector.z) == pytest.approx(
+            (t.x - c.x, t.y - c.y, t.z - c.z), abs=1e-15)

@@ -35,14 +35,13 @@ from .graph_description import (
     NodeSpec,
     ProcessSpec,
     check_graph_params,
-    min_scan_subscribers,
+    instrument_waits,
     params_files,
     process_env,
     processes,
     realtime_priority,
     selection_files,
     viewer_processes,
-    viewer_scan_subscribers,
 )
 
 __all__ = ["GraphProcess", "main", "node_command", "process_command", "stop_processes"]
@@ -270,11 +269,10 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
             return 2
     if args.record or viewers:
-        # The recorder and the viewers also subscribe photon_scan: the first scan waits
-        # for them too.
-        instrument["min_scan_subscribers"] = min_scan_subscribers(
-            args.clock_mode, recorder=bool(args.record),
-            viewers=viewer_scan_subscribers(sim) if viewers else 0)
+        # The recorder and the viewers also read photon_scan or loop/timing from scan 0:
+        # the first scan waits for them too.
+        instrument.update(instrument_waits(args.clock_mode, recorder=bool(args.record),
+                                           viewers=bool(viewers), sim_hardware=sim))
     overrides: dict[str, dict[str, object]] = {"instrument": instrument} if instrument else {}
     if args.foxglove is not None:
         overrides["foxglove"] = {"port": args.foxglove}

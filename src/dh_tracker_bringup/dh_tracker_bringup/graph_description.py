@@ -34,9 +34,9 @@ __all__ = [
     "check_graph_params",
     "config_dir",
     "declared_parameters",
+    "instrument_waits",
     "loop_delay_file",
     "loop_delay_scans",
-    "min_scan_subscribers",
     "params_file",
     "params_files",
     "process_env",
@@ -46,7 +46,6 @@ __all__ = [
     "selection_files",
     "tuned_params_file",
     "viewer_processes",
-    "viewer_scan_subscribers",
 ]
 
 CLOCK_MODES = ("lockstep", "realtime")
@@ -314,18 +313,21 @@ def viewer_processes(sim_hardware: bool = True) -> list[ProcessSpec]:
     return [ProcessSpec((n,)) for n in VIEWERS if sim_hardware or not n.hardware]
 
 
-def viewer_scan_subscribers(sim_hardware: bool = True) -> int:
-    """photon_scan subscriptions the viewers add: the instrument's ``min_scan_subscribers``
-    grows by this much (:func:`min_scan_subscribers`)."""
-    return len(viewer_processes(sim_hardware))
+def instrument_waits(clock_mode: str, *, recorder: bool = False, viewers: bool = False,
+                     sim_hardware: bool = True) -> dict[str, int]:
+    """The instrument's ``min_scan_subscribers`` and ``min_timing_subscribers`` for a graph,
+    so that its first scan waits for every reader that needs the episode from scan 0.
 
-
-def min_scan_subscribers(clock_mode: str, *, recorder: bool = False, viewers: int = 0) -> int:
-    """The instrument's ``min_scan_subscribers`` for a graph, so that its first scan waits
-    for every reader of photon_scan: the tracker, in lockstep the supervisor (in real time
-    it reads loop/timing instead), a recorder, and ``viewers`` viewer subscriptions
-    (:func:`viewer_scan_subscribers`)."""
-    return (2 if clock_mode == "lockstep" else 1) + int(recorder) + viewers
+    photon_scan: the tracker; in lockstep the supervisor; a recorder; with the viewers the
+    tracker_viewer, and in lockstep the sim_viewer. loop/timing (real time): the
+    supervisor and, with the viewers, the sim_viewer; in real time both take the scans'
+    centres from there (``truth_from_seed``, config/realtime.yaml), and both need scan 0's
+    (the particle's start)."""
+    lockstep = clock_mode == "lockstep"
+    sim_viewer = viewers and sim_hardware
+    scans = 1 + int(lockstep) + int(recorder) + int(viewers) + int(sim_viewer and lockstep)
+    timing = 0 if lockstep else 1 + int(sim_viewer)
+    return {"min_scan_subscribers": scans, "min_timing_subscribers": timing}
 
 
 def config_dir() -> str:

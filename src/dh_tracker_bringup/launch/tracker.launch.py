@@ -46,14 +46,13 @@ from dh_tracker_bringup.graph_description import (
     LAYOUTS,
     ProcessSpec,
     check_graph_params,
-    min_scan_subscribers,
+    instrument_waits,
     params_files,
     process_env,
     processes,
     realtime_priority,
     selection_files,
     viewer_processes,
-    viewer_scan_subscribers,
 )
 
 
@@ -108,10 +107,9 @@ def _live_view(context, sim, files):
         return files, []
     overrides = {}
     if sim:
-        # the viewers also subscribe photon_scan: the instrument waits for them too
+        # the viewers also read photon_scan or loop/timing: the instrument waits for them
         mode = LaunchConfiguration("clock_mode").perform(context)
-        overrides["instrument"] = {"min_scan_subscribers": min_scan_subscribers(
-            mode, viewers=viewer_scan_subscribers(sim))}
+        overrides["instrument"] = instrument_waits(mode, viewers=True)
     if port:
         if not port.isdigit() or not 0 <= int(port) <= 65535:
             raise RuntimeError(f"foxglove_port = {port!r}; expected a port 0-65535")

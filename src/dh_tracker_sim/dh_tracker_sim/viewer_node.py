@@ -8,10 +8,12 @@ and its trail, the error from the scan centre, a text with T and E_xy) and
 (dh_tracker_common.view). It reads the 2 kHz topics through an unspun tap (best effort,
 keep last) and runs in a process of its own: it never slows the loop down.
 
-With ``truth_from_seed`` (config/realtime.yaml) it does not subscribe to the ground truth
-(in real time the instrument publishes it only for a subscriber): it regenerates the
-particle's path from the episode's START event and scan 0's centre, as the supervisor
-does (core.view.TruthFromSeed), reading the scans' heads from their CDR bytes.
+With ``truth_from_seed`` (config/realtime.yaml) it reads neither 2 kHz topic, as the
+supervisor does: it regenerates the particle's path from the episode's START event and
+scan 0's centre (core.view.TruthFromSeed) and takes the scan centres from ``loop/timing``
+(100 Hz batches; in real time the instrument publishes the ground truth only for a
+subscriber, and a 2 kHz reader off the loop is one more process for DDS to wake every
+scan). The markers' size then follows ``scan_radius_nm`` (loop/timing carries no radius).
 """
 
 from __future__ import annotations
@@ -26,17 +28,18 @@ from visualization_msgs.msg import MarkerArray
 from dh_tracker_common import topics, view
 from dh_tracker_common.core.view import ViewSettings
 from dh_tracker_common.params import Param, declare, run_node
-from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult, PhotonScan
+from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult, LoopTiming, PhotonScan
 
-from .core.view import EpisodeSummary, SimView, TruthFromSeed, TruthSample, scan_head
+from .core.view import EpisodeSummary, ScanHead, SimView, TruthFromSeed, TruthSample
 
 __all__ = ["SIM_VIEWER_PARAMS", "SimViewer", "main"]
 
 #: samples of photon_scan and particle/ground_truth the tap keeps (to pair them by stamp)
 PAIR_DEPTH = 4
-#: truth_from_seed: raw scans the tap keeps between ticks (2 s: scan 0 must be among them
-#: even when this nice-10 process waits for the CPU on a busy machine)
-SEED_SCAN_DEPTH = 4000
+#: truth_from_seed: loop/timing batches the tap keeps between ticks (2 s at 100 Hz: the
+#: batch of scan 0 must be among them even when this nice-10 process waits for the CPU
+#: on a busy machine)
+TIMING_DEPTH = 200
 
 SIM_VIEWER_PARAMS = (
     Param("display_rate_hz", 30.0, "marker arrays published per second, Hz",
@@ -50,6 +53,8 @@ SIM_VIEWER_PARAMS = (
           "instead of subscribing to particle/ground_truth (real time)", read_only=True),
     Param("rate_hz", 2000.0, "scan rate of the instrument (truth_from_seed), Hz", 1.0, 1e5,
           read_only=True),
+    Param("scan_radius_nm", 1200.0, "scan circle radius, for the markers' size with "
+          "truth_from_seed (loop/timing carries no radius), nm", 1.0, 1e5),
 )
 
 
@@ -65,11 +70,14 @@ class SimViewer(Node):
         self.view = SimView(self.settings, gamma_m=p["gamma_nm"] * 1e-9)
         self.tap = view.Tap(self)
         self.seed_truth = TruthFromSeed(p["rate_hz"]) if p["truth_from_seed"] else None
+        self._period_ns = int(round(1e9 / p["rate_hz"]))
+        self._radius_m = p["scan_radius_nm"] * 1e-9
+        self._warned_no_centres = False
         if self.seed_truth is None:
             self.tap.subscribe(PointStamped, topics.GROUND_TRUTH, depth=PAIR_DEPTH)
             self.tap.subscribe(PhotonScan, topics.PHOTON_SCAN, depth=PAIR_DEPTH)
         else:
-            self.tap.subscribe(PhotonScan, topics.PHOTON_SCAN, depth=SEED_SCAN_DEPTH, raw=True)
+            self.tap.subscribe(LoopTiming, topics.LOOP_TIMING, depth=TIMING_DEPTH)
         self.create_subscription(EpisodeEvent, topics.EPISODE_EVENT, self.on_event,
                                  topics.EVENTS_QOS)
         self.create_subscription(EpisodeResult, topics.EPISODE_RESULT, self.on_result,
@@ -123,16 +131,34 @@ class SimViewer(Node):
         if sample.error_m is not None:
             self.error_pub.publish(view.vector3_stamped(truth.header.stamp, sample.error_m))
 
+    def _newest_scan(self, batch: LoopTiming) -> ScanHead | None:
+        """The last scan of a loop/timing batch (scan 0 if the batch starts with it, at its
+        own stamp: the lock-on scan's stamp is not on the episode's grid); scan 0 is noted
+        as the episode's start. None for a batch without scan centres."""
+        assert self.seed_truth is not None
+        xs, ys, zs = batch.scan_centre_x, batch.scan_centre_y, batch.scan_centre_z
+        n = len(batch.deadline_missed)
+        if n == 0 or not len(xs) == len(ys) == len(zs) == n:
+            if not self._warned_no_centres:
+                self._warned_no_centres = True
+                self.get_logger().error(
+                    f"loop/timing of episode {batch.episode_index} has {len(xs)} scan centres "
+                    f"for {n} scans; truth_from_seed needs one per scan (an instrument that "
+                    "fills them): the particle is not shown")
+            return None
+        stamp_ns = batch.header.stamp.sec * 1_000_000_000 + batch.header.stamp.nanosec
+        first = int(batch.first_scan_index)
+        i = 0 if first == 0 else n - 1
+        head = ScanHead(stamp_ns + i * self._period_ns, first + i, int(batch.episode_index),
+                        (xs[i], ys[i], zs[i]), self._radius_m)
+        self.seed_truth.scan(head)
+        return head
+
     def tick_from_seed(self) -> None:
         assert self.seed_truth is not None
         newest = None
-        for raw in self.tap.take(topics.PHOTON_SCAN):
-            try:
-                head = scan_head(raw)
-            except ValueError:
-                continue
-            self.seed_truth.scan(head)
-            newest = head
+        for batch in self.tap.take(topics.LOOP_TIMING):
+            newest = self._newest_scan(batch) or newest
         if newest is None:
             return
         particle = self.seed_truth.position_m(newest.episode_index, newest.scan_index)

@@ -15,13 +15,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dh_tracker_common.core.cdr import unpack_photon_scan_head
 from dh_tracker_common.core.view import Marker, Trail, ViewSettings
 
 from .physics import brownian_trajectory_nm
 
-__all__ = ["EpisodeSummary", "ScanHead", "SimView", "TruthFromSeed", "TruthSample",
-           "scan_head"]
+__all__ = ["EpisodeSummary", "ScanHead", "SimView", "TruthFromSeed", "TruthSample"]
 
 PARTICLE = (0.20, 0.80, 1.0, 1.0)       # cyan: the particle and its trail
 ERROR = (1.0, 0.25, 0.25, 0.9)          # red: scan centre -> particle
@@ -144,7 +142,7 @@ class SimView:
 
 @dataclass(frozen=True)
 class ScanHead:
-    """The first fields of a PhotonScan, read from its CDR bytes."""
+    """A scan's stamp, indices, centre (m) and radius (m): what the view needs of it."""
 
     stamp_ns: int
     scan_index: int
@@ -152,17 +150,6 @@ class ScanHead:
     centre_m: tuple[float, float, float]
     radius_m: float
 
-
-def scan_head(cdr: bytes) -> ScanHead:
-    """Stamp, scan and episode index, centre and radius of a serialized
-    dh_tracker_msgs/PhotonScan, without decoding its arrays (a few microseconds).
-
-    Raises:
-        ValueError: the bytes are too short or not CDR (a ``CdrError``).
-    """
-    head = unpack_photon_scan_head(cdr)
-    return ScanHead(head.sec * 1_000_000_000 + head.nanosec, head.scan_index,
-                    head.episode_index, head.centre_m, head.radius_m)
 
 class TruthFromSeed:
     """The particle's true path regenerated from its episode's seed, as the simulated
