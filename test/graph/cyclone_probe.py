@@ -4,10 +4,11 @@ publications it discovered (builtin topics DCPSParticipant and DCPSPublication) 
 photon_scan samples it received (topic rt/photon_scan, type
 dh_tracker_msgs::msg::dds_::PhotonScan_, CDR).
 
-    python cyclone_probe.py DOMAIN SECONDS [MIN_SAMPLES [TOPIC,TOPIC...]]
+    python cyclone_probe.py DOMAIN SECONDS [MIN_SAMPLES [TOPIC,... [READY_TOPIC,...]]]
 
 It stops after SECONDS, or once it has MIN_SAMPLES scans and has discovered a publication
-of every TOPIC named.
+of every TOPIC named. It prints the line ``ready`` once it has discovered a publication of
+every READY_TOPIC: its own reader has then been announced to the graph.
 
 Run in a process of its own: Cyclone's library then shares no process with rclpy's Fast DDS.
 """
@@ -76,6 +77,7 @@ def main(argv: list[str]) -> None:
     min_samples = int(argv[3]) if len(argv) > 3 else 50
     # topics whose publications must have been discovered before the probe stops
     wanted = set(argv[4].split(",")) if len(argv) > 4 else set()
+    ready = set(argv[5].split(",")) if len(argv) > 5 else None
     domain = Domain(domain_id, CONFIG)
     participant = DomainParticipant(domain_id)
     own = str(participant.guid)
@@ -96,6 +98,9 @@ def main(argv: list[str]) -> None:
                     if user_data is not None else ""
         for w in publications.take(N=100):
             topics.add((w.topic_name, w.type_name))
+        if ready is not None and ready <= {t for t, _ in topics}:
+            print("ready", flush=True)
+            ready = None
         for s in scans.take(N=1000):
             samples.append({"scan_index": int(s.scan_index), "counts": list(s.counts),
                             "angles": len(s.angles), "radius": s.radius,
