@@ -35,10 +35,13 @@ venv: $(VENV_STAMP)
 
 $(VENV_STAMP): $(REQUIREMENTS)
 	$(PYTHON) -m venv $(VENV)
-	@# --no-compile: the modules a run imports are byte-compiled when first imported; compiling
-	@# every installed module up front took ~10-30 s more of `make venv` on 2 cores
 	$(VENV)/bin/python -m pip install --disable-pip-version-check --no-compile -q \
 	  -r $(REQUIREMENTS)
+	@# Byte-compiled once here, on every core (pip's own compile step runs on one): where
+	@# PYTHONDONTWRITEBYTECODE is set nothing is cached later, and every node process would
+	@# compile its imports again (0.67 s against 0.28 s for a node's imports on 2 cores)
+	$(VENV)/bin/python -m compileall -q -j 0 $(VENV)/lib > /dev/null \
+	  || echo "make venv: some modules did not byte-compile (they are compiled when imported)"
 	@# colcon warns about an AMENT_PREFIX_PATH entry without local_setup.*;
 	@# these markers make it take the venv as an (empty) underlay instead.
 	@for s in sh bash zsh; do \
@@ -59,6 +62,7 @@ $(BUILD_STAMP): $(VENV_STAMP) $(SRC_FILES) $(SRC_LIST) env.sh
 	. ./env.sh && colcon build --base-paths src \
 	  $(COLCON_ARGS) \
 	  --cmake-args -DBUILD_TESTING=OFF -DPython3_EXECUTABLE="$$VIRTUAL_ENV/bin/python"
+	$(VENV)/bin/python -m compileall -q -j 0 install > /dev/null
 	@touch $@
 
 # Every test but the real-time ones on TEST_WORKERS pytest-xdist workers (each worker its
