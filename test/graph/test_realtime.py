@@ -163,9 +163,17 @@ def test_realtime_supervisor_accounts_the_scans_from_loop_timing_alone(graph):
                 diffusion_um2_per_s=d_um2, min_scan_subscribers=2, min_timing_subscribers=2,
                 lock_on_scans=5)
     graph.wait_for(lambda: graph.received(topics.EPISODE_RESULT), 60, "the episode result")
-    readers = {i.node_name for i in graph.node.get_subscriptions_info_by_topic(
-        "/" + topics.PHOTON_SCAN)}
-    assert "supervisor" not in readers and "tracker" in readers
+
+    def readers(topic: str) -> set[str]:
+        return {i.node_name for i in graph.node.get_subscriptions_info_by_topic("/" + topic)}
+
+    # this test's view of the graph: discovery reaches each participant at its own time (on
+    # a busy machine after the episode); once it holds the supervisor's loop/timing reader
+    # it holds all of the supervisor's readers
+    graph.wait_for(lambda: "tracker" in readers(topics.PHOTON_SCAN)
+                   and "supervisor" in readers(topics.LOOP_TIMING), 30,
+                   "the tracker's and the supervisor's readers in this test's graph view")
+    assert "supervisor" not in readers(topics.PHOTON_SCAN)
     graph.wait_for(lambda: sum(len(b.deadline_missed) for b in graph.received(
         topics.LOOP_TIMING)) >= 1000 and len({m.scan_index for m in graph.received(
         topics.PHOTON_SCAN)}) >= 1000, 10, "every scan and its timing")
