@@ -143,12 +143,12 @@ def test_the_particle_from_the_seed_is_the_ground_truth_a_graph_records(tmp_path
     from dh_tracker_bag.core import BagReader
     from dh_tracker_common.core.cdr import unpack_photon_scan_head
     from dh_tracker_sim.core.view import ScanHead, TruthFromSeed
+    from dh_tracker_tuning.episode_bags import library_config, write_episode_bag
 
     def scan_head(cdr: bytes) -> ScanHead:
         h = unpack_photon_scan_head(cdr)
         return ScanHead(h.sec * 10**9 + h.nanosec, h.scan_index, h.episode_index, h.centre_m,
                         h.radius_m)
-    from dh_tracker_tuning.episode_bags import library_config, write_episode_bag
 
     write_episode_bag(tmp_path / "bag", seed=11, config=library_config(2.0, 0.05))
     with BagReader(tmp_path / "bag") as reader:
