@@ -193,7 +193,12 @@ def test_player_timing_rate_offset_and_remap(graph_harness, tmp_path, store):
     assert g.received("/b") == []                     # not selected
     t = np.array([a for a, _ in arrivals])
     want = (np.arange(150) * period_ns * 1e-9) / 2.0   # rate 2
-    error = (t - t[0]) - want
+    # The schedule's anchor (when the player meant to send the first message) is not on
+    # the wire: it is estimated as the median offset, not taken from the first message,
+    # whose own lateness (a new writer's first send took 10 ms on a loaded machine) would
+    # otherwise shift every other message by as much.
+    offset = t - want
+    error = offset - np.median(offset)
     # stated tolerance (docs/bags.md): within 20 ms of schedule on a loaded 2-core machine
     assert np.median(np.abs(error)) < 0.005 and np.abs(error).max() < 0.02, error
     assert os.path.exists(bag / "metadata.yaml")

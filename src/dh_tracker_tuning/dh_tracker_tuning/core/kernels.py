@@ -2,10 +2,12 @@
 
 :func:`run_rows` runs each row (a parameter vector on an episode) through its whole closed
 loop in compiled code, with no Python per scan, and stops the row at its loss. Rows are
-independent, so they are spread over numba's threads (``prange``, dynamic chunks of
-:data:`CHUNK_ROWS` rows, so rows lost early do not leave a thread idle); with one thread
-a serial twin runs in the calling thread, so a process pool of single-thread workers
-never starts numba's thread pool (OpenMP is not fork-safe).
+independent, so blocks of rows are spread over Python threads that each call the same
+compiled kernel without the GIL (a guided schedule, so rows lost early do not leave a
+thread idle). One kernel per estimator serves one thread and many: a ``prange`` twin,
+compiled besides, took 2.4x as long to compile as the serial kernel (34 s against 14 s for
+the ML filter's on a 2-core machine), on every machine and change of the core sources, and
+numba's OpenMP layer is not fork-safe.
 
 One scan k of a row, operation for operation as the numpy path of
 :func:`~dh_tracker_tuning.core.evaluator.evaluate_batch` (and so as
@@ -43,16 +45,16 @@ only when the fused backend is asked for, so the core works without numba.
 
 from __future__ import annotations
 
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
 import numba
 import numpy as np
-from numba import prange
 
 from dh_tracker_control.core.ml_tracker import inverse3_into
 
-__all__ = ["CHUNK_ROWS", "SUM_FIELDS", "max_threads", "run_rows"]
+__all__ = ["SUM_FIELDS", "max_threads", "run_rows"]
 
-#: Rows a thread takes at a time (dynamic scheduling).
-CHUNK_ROWS = 1
 #: Columns of the ``sums`` output, the running sums of the metrics accumulator.
 SUM_FIELDS = ("xy", "xyz", "abs_x", "abs_y", "abs_z", "counts")
 
@@ -444,40 +446,20 @@ def _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, si
     scans_out[b] = scans
 
 
-@numba.njit(cache=True, parallel=True, nogil=True)
-def _run_rows_ml(seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
-                 table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation,
-                 background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma, steps,
-                 min_scans, tracked_out, alive_out, sums_out, scans_out, ml_par, delay):
-    n_rows = n_row.size
-    n_max = off_x.shape[1]
-    for b in prange(n_rows):
-        rate = np.empty(n_max)
-        counts = np.empty(n_max, dtype=np.int64)
-        qx = np.empty(n_max)
-        qy = np.empty(n_max)
-        hist = np.empty((delay + 1, 3))
-        _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
-                    table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var,
-                    rotation, background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma,
-                    steps, min_scans, tracked_out, alive_out, sums_out, scans_out, rate,
-                    counts, ml_par, qx, qy, delay, hist)
-
-
 @numba.njit(cache=True, nogil=True)
-def _run_rows_ml_serial(seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
-                        table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var,
-                        rotation, background, lag_xy, lag_z, ideal, travel_xy, travel_z,
-                        gamma, steps, min_scans, tracked_out, alive_out, sums_out, scans_out,
-                        ml_par, delay):
-    """:func:`_run_rows_ml` in the calling thread."""
+def _run_rows_ml(first, stop, seeds, particle, row_episode, n_row, off_x, off_y, sign_x,
+                 sign_y, table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var,
+                 rotation, background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma, steps,
+                 min_scans, tracked_out, alive_out, sums_out, scans_out, ml_par, delay):
+    """Rows ``first .. stop - 1`` of the ML estimator-controller, in the calling thread
+    (without the GIL)."""
     n_max = off_x.shape[1]
     rate = np.empty(n_max)
     counts = np.empty(n_max, dtype=np.int64)
     qx = np.empty(n_max)
     qy = np.empty(n_max)
     hist = np.empty((delay + 1, 3))
-    for b in range(n_row.size):
+    for b in range(first, stop):
         _run_row_ml(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
                     table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var,
                     rotation, background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma,
@@ -485,43 +467,53 @@ def _run_rows_ml_serial(seeds, particle, row_episode, n_row, off_x, off_y, sign_
                     counts, ml_par, qx, qy, delay, hist)
 
 
-@numba.njit(cache=True, parallel=True, nogil=True)
-def _run_rows(seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y, table_index,
-              allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation, background,
-              lag_xy, lag_z, ideal, travel_xy, travel_z, gamma, steps, min_scans,
-              tracked_out, alive_out, sums_out, scans_out, delay, loop_gains, compensate):
-    n_rows = n_row.size
-    n_max = off_x.shape[1]
-    n_chunks = (n_rows + CHUNK_ROWS - 1) // CHUNK_ROWS
-    for chunk in prange(n_chunks):     # run with parallel chunk size 1: dynamic
-        rate = np.empty(n_max)
-        counts = np.empty(n_max, dtype=np.int64)
-        hist = np.empty((delay + 1, 3))
-        for b in range(chunk * CHUNK_ROWS, min(n_rows, (chunk + 1) * CHUNK_ROWS)):
-            _run_row(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x,
-                     sign_y, table_index, allowed, theta_tab, peak, lobe, gains,
-                     inv_two_var, rotation, background, lag_xy, lag_z, ideal, travel_xy,
-                     travel_z, gamma, steps, min_scans, tracked_out, alive_out, sums_out,
-                     scans_out, rate, counts, delay, loop_gains, compensate, hist)
-
-
 @numba.njit(cache=True, nogil=True)
-def _run_rows_serial(seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
-                     table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation,
-                     background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma, steps,
-                     min_scans, tracked_out, alive_out, sums_out, scans_out, delay, loop_gains,
-                     compensate):
-    """:func:`_run_rows` in the calling thread (no threading layer: fork-safe)."""
+def _run_rows(first, stop, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
+              table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation,
+              background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma, steps, min_scans,
+              tracked_out, alive_out, sums_out, scans_out, delay, loop_gains, compensate):
+    """Rows ``first .. stop - 1`` of the paper's estimator-controller, in the calling thread
+    (without the GIL)."""
     n_max = off_x.shape[1]
     rate = np.empty(n_max)
     counts = np.empty(n_max, dtype=np.int64)
     hist = np.empty((delay + 1, 3))
-    for b in range(n_row.size):
+    for b in range(first, stop):
         _run_row(b, seeds, particle, row_episode, n_row, off_x, off_y, sign_x, sign_y,
                  table_index, allowed, theta_tab, peak, lobe, gains, inv_two_var, rotation,
                  background, lag_xy, lag_z, ideal, travel_xy, travel_z, gamma, steps,
                  min_scans, tracked_out, alive_out, sums_out, scans_out, rate, counts, delay,
                  loop_gains, compensate, hist)
+
+
+def _spread_rows(kernel, args: tuple, n_rows: int, n_threads: int) -> None:
+    """``kernel(first, stop, *args)`` over rows ``0 .. n_rows - 1`` on ``n_threads`` threads,
+    the calling one included: each takes the next block of rows when it has finished one,
+    a block being 1 / (2 n_threads) of the rows still to take (OpenMP's guided schedule:
+    large blocks first, single rows at the end, so rows lost early leave no thread idle).
+    The kernel runs without the GIL, and no threading layer of numba's is involved, so
+    this is fork-safe; one thread runs everything in the calling thread."""
+    if n_threads == 1:
+        kernel(0, n_rows, *args)
+        return
+    lock = threading.Lock()
+    taken = [0]
+
+    def work() -> None:
+        while True:
+            with lock:
+                first = taken[0]
+                stop = min(n_rows, first + max(1, (n_rows - first) // (2 * n_threads)))
+                taken[0] = stop
+            if first >= n_rows:
+                return
+            kernel(first, stop, *args)
+
+    with ThreadPoolExecutor(n_threads - 1, thread_name_prefix="dh_rows") as pool:
+        helpers = [pool.submit(work) for _ in range(n_threads - 1)]
+        work()
+        for helper in helpers:
+            helper.result()
 
 
 def max_threads() -> int:
@@ -559,8 +551,8 @@ def run_rows(
         gamma_nm: loss threshold, nm.
         steps: scans of the episode.
         min_scans: keep simulating a lost row up to this many scans (metrics unaffected).
-        threads: numba threads for this call (None: numba's current setting); with one
-            thread the rows run in the calling thread without numba's threading layer.
+        threads: threads for this call (None: numba's setting, ``numba.get_num_threads()``,
+            which NUMBA_NUM_THREADS bounds); with one the rows run in the calling thread.
         ml_params: None for the paper's estimator; else the ML estimator-controller
             (:mod:`~dh_tracker_control.core.ml_tracker`, its model calibrated to each row's
             G and R and the shared sigma, k_theta, N_B) with ``[iterations, max_step_nm,
@@ -602,28 +594,15 @@ def run_rows(
             inv_two_var, float(rotation_rad_per_nm), float(background_counts),
             float(lag_xy), float(lag_z), bool(ideal), float(travel_xy_nm), float(travel_z_nm),
             float(gamma_nm), int(steps), int(min_scans), tracked, alive, sums, scans)
-    serial, parallel = _run_rows_serial, _run_rows
+    kernel = _run_rows
     if ml_params is not None:
         args = args + (np.ascontiguousarray(ml_params, dtype=np.float64), int(delay_scans))
-        serial, parallel = _run_rows_ml_serial, _run_rows_ml
+        kernel = _run_rows_ml
     else:
         compensate = loop_gains is not None
         gains_a = np.zeros((n_rows, 3)) if loop_gains is None else loop_gains
         args = args + (int(delay_scans), np.ascontiguousarray(gains_a, dtype=np.float64),
                        bool(compensate))
-    if threads == 1 or (threads is None and numba.get_num_threads() == 1):
-        # One thread: the serial kernel, which never starts numba's thread pool (safe in
-        # forked worker processes).
-        serial(*args)
-        return tracked, alive, sums, scans
-    # numba's thread count and chunk size are per calling thread: set, run, restore.
-    previous_threads = numba.get_num_threads()
-    previous_chunk = numba.set_parallel_chunksize(1)
-    try:
-        if threads is not None:
-            numba.set_num_threads(int(threads))
-        parallel(*args)
-    finally:
-        numba.set_num_threads(previous_threads)
-        numba.set_parallel_chunksize(previous_chunk)
+    n_threads = numba.get_num_threads() if threads is None else int(threads)
+    _spread_rows(kernel, args, n_rows, max(1, min(n_threads, n_rows)))
     return tracked, alive, sums, scans
