@@ -172,8 +172,9 @@ def _tracked_in_worker(args):
 
 
 def test_single_thread_runs_in_forked_workers_after_the_threaded_kernel():
-    # GNU OpenMP aborts a forked child that enters a parallel region after the parent
-    # used one; with threads=1 the serial kernel runs, so fork-based pools work.
+    # Fork-based pools after the threaded path in the parent: its helper threads have
+    # ended (a forked child has only the forking thread), and threads=1 runs every row in
+    # the worker's own thread.
     import multiprocessing
 
     base = EpisodeConfig(duration_s=0.1, motion=MotionConfig(2.0))

@@ -44,7 +44,7 @@ That is the numpy loop (``backend="numpy"`` or ``"numba"``, the latter with the 
 Poisson sampler). ``backend="fused"`` (the default ``"auto"`` when numba is installed)
 runs the same steps for each row in one compiled kernel,
 :func:`~dh_tracker_tuning.core.kernels.run_rows`: every row's whole closed loop over its
-scans, stopped at its loss, rows spread over numba's threads (``threads=``), from the same
+scans, stopped at its loss, rows spread over threads (``threads=``), from the same
 precomputed tables (offsets, half-sum signs, peak tables) as the numpy loop. It gives the
 same metrics and the same work accounting (``scans_run``, ``scan_steps``,
 ``photon_samples``); the kernels module states the one (~1e-16 per photon sample) way its
@@ -533,9 +533,9 @@ def evaluate_batch(
             ``"auto"``: ``"fused"`` when numba is installed, else ``"numpy"``. All give
             the same metrics (the kernels module states the one, ~1e-16 per photon,
             exception).
-        threads: numba threads of the fused kernel for this call, 1 to
-            ``NUMBA_NUM_THREADS`` (None: numba's current setting; a process pool runs
-            one per process). Ignored by the numpy loop.
+        threads: threads of the fused kernel for this call, 1 to
+            ``NUMBA_NUM_THREADS`` (None: numba's current setting, ``numba.get_num_threads()``;
+            a process pool runs one per process). Ignored by the numpy loop.
 
     Returns:
         :class:`BatchEvaluation` with per-row metrics, row ``p * E + e``.
