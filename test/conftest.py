@@ -43,22 +43,7 @@ if "PYTEST_XDIST_WORKER" in os.environ:
 REALTIME_FILES = ("test/graph/test_realtime.py", "test/graph/test_twin.py")
 
 
-#: folders in the order their tests are handed out (pytest-xdist gives tests in collection
-#: order): the graph's tests take seconds each, the shared runs of an xdist_group tens of
-#: seconds, so they go first and the short ones fill in at the end, when a worker that
-#: took a long test last would otherwise leave the other idle
-FOLDER_ORDER = ("test/graph", "test/bag")
-
-
-def _hand_out_rank(item) -> tuple[int, int]:
-    path = Path(item.path).relative_to(ROOT).as_posix()
-    folder = next((i for i, f in enumerate(FOLDER_ORDER) if path.startswith(f + "/")),
-                  len(FOLDER_ORDER))
-    return (0 if item.get_closest_marker("xdist_group") else 1, folder)
-
-
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if Path(item.path).relative_to(ROOT).as_posix() in REALTIME_FILES:
             item.add_marker(pytest.mark.realtime)
-    items.sort(key=_hand_out_rank)          # stable: the order within a rank is kept
