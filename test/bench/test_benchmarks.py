@@ -50,3 +50,27 @@ def test_the_default_output_is_a_fresh_file_outside_the_committed_results(tmp_pa
     assert benchlib.out_path(named, "pso") == tmp_path / "a/b.json"
     assert (tmp_path / "a").is_dir()
 
+
+
+def test_cpu_gaps_finds_a_100_ms_cycle_and_counts_throttling_apart():
+    sys.path.insert(0, str(BENCH))
+    try:
+        import bench_cpu_gaps as gaps
+    finally:
+        sys.path.remove(str(BENCH))
+    # Gaps at a fixed phase of a 100.2 ms cycle, and one of 50 ms (real-time throttling).
+    starts = [int((0.0302 + k * 0.1002) * 1e9) for k in range(40)] + [int(2.5e9)]
+    lengths = [1_500_000] * 40 + [50_000_000]
+    s = gaps.summary({"starts_ns": starts, "lengths_ns": lengths,
+                      "nonvoluntary_switches": 3}, seconds=5.0)
+    assert (s["gaps"], s["over_1_ms"], s["throttled"]) == (40, 40, 1)
+    assert s["gap_ms_total"] == 60.0 and s["throttled_ms_total"] == 50.0
+    assert s["coherence_100ms"] > 0.99 and abs(s["period_ms"] - 100.2) < 0.015
+    # Phases spread evenly over the cycle: no coherence.
+    spread = [int((k * 0.1 + (k % 10) * 0.01) * 1e9) for k in range(40)]
+    r, _ = gaps.coherence([t * 1e-9 for t in spread])
+    assert r < 0.5
+    # A short real spin: its gaps and switches come back as the summary reads them.
+    raw = gaps.spin(0.05, 200_000)
+    assert len(raw["starts_ns"]) == len(raw["lengths_ns"]) and raw["nonvoluntary_switches"] >= 0
+    assert all(n > 200_000 for n in raw["lengths_ns"])
