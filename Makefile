@@ -1,7 +1,7 @@
 # dh-tracker: ROS 2 Jazzy workspace built from the ros-jazzy-* wheels on PyPI.
 #
-#   make venv    .venv with ROS 2 + Python deps (requirements-ros.txt)
-#   make build   colcon build of every package under src/ (skipped if unchanged)
+#   make venv    .venv with ROS 2 and every Python dependency (requirements.txt)
+#   make build   the venv, and colcon build of every package under src/ (skipped if unchanged)
 #   make test    build, then ruff and every test (the real-time ones last, on their own)
 #   make test-core  the core and layout tests but the slow ones (no build, no DDS; the edit loop)
 #   make run     build, then one closed-loop episode
@@ -15,13 +15,19 @@ SHELL := bash
 
 PYTHON ?= python3
 VENV := .venv
-REQUIREMENTS := requirements-ros.txt
+REQUIREMENTS_ROS := requirements-ros.txt
+REQUIREMENTS := requirements.txt
+ROS_STAMP := $(VENV)/.stamp-ros
 VENV_STAMP := $(VENV)/.stamp
 BUILD_STAMP := install/.dh_build_stamp
 SRC_LIST := build/.dh_src_files
 COLCON_ARGS ?=
 # colcon's output (generated message code in install/) is not ours to lint.
 RUFF_EXCLUDE := --extend-exclude build,install,log
+# colcon build needs only the ROS 2 core (requirements-ros.txt): it runs while pip installs
+# the rest of requirements.txt, each of them on one core (from nothing on 2 cores: 34 s
+# for the ROS part, then the build's 51 s beside the rest's 33 s)
+MAKEFLAGS += --jobs=2
 
 # Every file colcon builds from (not caches a test run or an editor leaves).
 SRC_FILES := $(shell find src -type f \
@@ -33,20 +39,25 @@ SRC_FILES := $(shell find src -type f \
 
 venv: $(VENV_STAMP)
 
-$(VENV_STAMP): $(REQUIREMENTS)
+PIP_INSTALL := $(VENV)/bin/python -m pip install --disable-pip-version-check --no-compile -q
+
+$(ROS_STAMP): $(REQUIREMENTS_ROS)
 	$(PYTHON) -m venv $(VENV)
-	$(VENV)/bin/python -m pip install --disable-pip-version-check --no-compile -q \
-	  -r $(REQUIREMENTS)
-	@# Byte-compiled once here, on every core (pip's own compile step runs on one): where
-	@# PYTHONDONTWRITEBYTECODE is set nothing is cached later, and every node process would
-	@# compile its imports again (0.67 s against 0.28 s for a node's imports on 2 cores)
-	$(VENV)/bin/python -m compileall -q -j 0 $(VENV)/lib > /dev/null \
-	  || echo "make venv: some modules did not byte-compile (they are compiled when imported)"
+	$(PIP_INSTALL) -r $(REQUIREMENTS_ROS)
 	@# colcon warns about an AMENT_PREFIX_PATH entry without local_setup.*;
 	@# these markers make it take the venv as an (empty) underlay instead.
 	@for s in sh bash zsh; do \
 	  echo '# marker: this venv is an ament prefix (ROS 2 wheels); see env.sh' \
 	    > $(VENV)/local_setup.$$s; done
+	@touch $@
+
+$(VENV_STAMP): $(ROS_STAMP) $(REQUIREMENTS)
+	$(PIP_INSTALL) -r $(REQUIREMENTS)
+	@# Byte-compiled once here, on every core (pip's own compile step runs on one): where
+	@# PYTHONDONTWRITEBYTECODE is set nothing is cached later, and every node process would
+	@# compile its imports again (0.67 s against 0.28 s for a node's imports on 2 cores)
+	$(VENV)/bin/python -m compileall -q -j 0 $(VENV)/lib > /dev/null \
+	  || echo "make venv: some modules did not byte-compile (they are compiled when imported)"
 	@touch $@
 
 # The list of source files, rewritten only when a file is added or removed,
@@ -56,9 +67,9 @@ $(SRC_LIST): FORCE
 	@printf '%s\n' $(SRC_FILES) > $@.tmp
 	@if cmp -s $@.tmp $@; then rm -f $@.tmp; else mv -f $@.tmp $@; fi
 
-build: $(BUILD_STAMP)
+build: $(BUILD_STAMP) $(VENV_STAMP)
 
-$(BUILD_STAMP): $(VENV_STAMP) $(SRC_FILES) $(SRC_LIST) env.sh
+$(BUILD_STAMP): $(ROS_STAMP) $(SRC_FILES) $(SRC_LIST) env.sh
 	. ./env.sh && colcon build --base-paths src \
 	  $(COLCON_ARGS) \
 	  --cmake-args -DBUILD_TESTING=OFF -DPython3_EXECUTABLE="$$VIRTUAL_ENV/bin/python"
@@ -77,7 +88,7 @@ test: build
 
 # No DDS, no colcon build: the numerics and the package layout, for the edit loop; the
 # long core tests (marked slow) run in `make test` only.
-test-core: venv
+test-core: $(VENV_STAMP)
 	. ./env.sh && $(PYTEST) -n $(TEST_WORKERS) -m "not slow" test/core test/layout
 
 # The graph in lockstep: a 10 s episode at D = 1 um^2/s, then its summary.

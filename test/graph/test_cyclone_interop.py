@@ -21,7 +21,7 @@ import pytest
 from dh_tracker_common import topics
 from dh_tracker_msgs.msg import PhotonScan
 
-pytest.importorskip("cyclonedds", reason="needs PyPI's cyclonedds (requirements-ros.txt)")
+pytest.importorskip("cyclonedds", reason="needs PyPI's cyclonedds (requirements.txt)")
 
 PROBE = Path(__file__).with_name("cyclone_probe.py")
 
