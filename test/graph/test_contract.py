@@ -24,6 +24,9 @@ _SIM = {"min_scan_subscribers": 1, "episode_duration_s": 0.2}
 INSTRUMENTS = {
     "sim-lockstep": ("instrument", {"clock_mode": "lockstep", **_SIM}),
     "sim-lockstep-m2": ("instrument", {"clock_mode": "lockstep", "loop_delay_scans": 2, **_SIM}),
+    # lockstep replaying a real-time episode's deadline misses (the stage held at these scans)
+    "sim-lockstep-m2-held": ("instrument", {"clock_mode": "lockstep", "loop_delay_scans": 2,
+                                            "hold_scans": [5, 6, 50, 199], **_SIM}),
     # (this test answers from a Python executor: a delay of 10 scans lets most answers come
     # in time; the graph's own loop runs with 1)
     "sim-realtime-m10": ("instrument", {"clock_mode": "realtime", "loop_delay_scans": 10,
@@ -107,8 +110,10 @@ def test_instrument_contract(graph, impl):
             np.testing.assert_allclose(point_to_nm(scan.centre),
                                        np.array(positions[command]) * 1e9, atol=1e-6)
             assert params["clock_mode"] == "lockstep" or slack >= 0.0
-    if params["clock_mode"] == "lockstep":
-        assert misses == 0
+    if params["clock_mode"] == "lockstep":        # misses only where they are replayed
+        held = set(params.get("hold_scans", ()))
+        assert {j for j in range(1, len(scans)) if timing[j][1]} == held
+        assert misses == len(held)
     print(f"{impl}: {misses} deadline misses in {len(scans) - 1} scans")
 
 

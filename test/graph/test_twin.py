@@ -1,8 +1,12 @@
 """The lockstep twin: a real-time episode is the lockstep episode with the same seed and
-loop delay m, scan by scan, up to its first deadline miss.
+loop delay m, scan by scan, its deadline misses replayed (``hold_scans``), for as long as
+the tracker answered every scan.
 
+A real-time tracker that falls behind answers the newer of two scans only (its reader
+keeps the newest); from then on its filter has seen other scans than the lockstep one.
 No timing thresholds: how many scans the comparison covers depends on the machine (the
-first miss is read from ``loop/timing``, not assumed) and is printed, not asserted.
+misses are read from ``loop/timing``, the answered scans from ``stage/command``, not
+assumed) and is printed, not asserted.
 """
 
 from __future__ import annotations
@@ -29,8 +33,9 @@ def _realtime_section(node: str) -> dict:
     return dict(config[node]["ros__parameters"])
 
 
-def _run(graph, clock_mode: str, tracker: dict) -> tuple[dict, dict]:
-    """One episode; its scans and timing entries by scan index."""
+def _run(graph, clock_mode: str, tracker: dict, **instrument) -> tuple[dict, dict, set]:
+    """One episode; its scans and timing entries by scan index, and the scans the tracker
+    answered (a stage/command stamped with the scan's stamp)."""
     with graph.lock:
         graph.messages.clear()
     stage = _realtime_section("stage") if clock_mode == "realtime" else {}
@@ -40,7 +45,8 @@ def _run(graph, clock_mode: str, tracker: dict) -> tuple[dict, dict]:
     graph.start("stage", **stage)
     graph.start("tracker", **tracker)
     graph.start("instrument", clock_mode=clock_mode, seed=SEED, loop_delay_scans=DELAY,
-                episode_duration_s=DURATION_S, min_scan_subscribers=2, lock_on_scans=20)
+                episode_duration_s=DURATION_S, min_scan_subscribers=2, lock_on_scans=20,
+                **instrument)
     graph.wait_for(lambda: any(e.event == EpisodeEvent.EVENT_END
                                for e in graph.received(topics.EPISODE_EVENT)), 120,
                    f"the {clock_mode} episode's end")
@@ -55,15 +61,19 @@ def _run(graph, clock_mode: str, tracker: dict) -> tuple[dict, dict]:
         for i, (command, missed) in enumerate(zip(t.command_scan_index, t.deadline_missed,
                                                   strict=True)):
             timing[t.first_scan_index + i] = (command, missed)
-    return scans, timing
+    index = {(m.header.stamp.sec, m.header.stamp.nanosec): k for k, m in scans.items()}
+    answered = {index.get((c.header.stamp.sec, c.header.stamp.nanosec))
+                for c in graph.received(topics.STAGE_COMMAND)} - {None}
+    return scans, timing, answered
 
 
 @pytest.mark.parametrize("estimator", ["halves", "ml"])
-def test_realtime_equals_its_lockstep_twin_up_to_the_first_deadline_miss(graph, estimator):
+def test_realtime_equals_its_lockstep_twin_with_its_misses_replayed(graph, estimator):
     """Real time (the shipped real-time tracker settings, SCHED_FIFO where permitted) against
-    lockstep with the same seed and m = 1: every scan before the first deadline miss has
-    the same counts at the same centre, and in both the command answering scan k - 1 - m
-    positioned scan k."""
+    lockstep with the same seed, m = 1 and real time's missed scans as ``hold_scans``:
+    while the tracker answered every scan, each scan has the same counts at the same
+    centre, the same command positioned it and the same scans missed their deadline;
+    before the first miss that command is the one answering scan k - 1 - m."""
     # A reader history for the whole episode: this test's executor may fall seconds behind
     # the 2 kHz scans on a busy machine, and a keep-last-1000 reader then drops the oldest.
     deep = copy.copy(topics.LOOP_QOS)
@@ -72,27 +82,38 @@ def test_realtime_equals_its_lockstep_twin_up_to_the_first_deadline_miss(graph, 
     graph.listen(LoopTiming, topics.LOOP_TIMING, deep)
     graph.listen(EpisodeEvent, topics.EPISODE_EVENT, topics.EVENTS_QOS)
     graph.listen(PointStamped, topics.GROUND_TRUTH, topics.LOOP_QOS)  # lockstep waits for it
+    graph.listen(PointStamped, topics.STAGE_COMMAND, deep)
     tracker = _realtime_section("tracker")
     tracker["estimator"] = estimator
-    live, live_timing = _run(graph, "realtime", tracker)
-    twin, twin_timing = _run(graph, "lockstep", tracker)
+    live, live_timing, answered = _run(graph, "realtime", tracker)
     n = int(round(DURATION_S * 2000))
+    # The comparison's end: the first scan real time did not time (one it dropped), or the
+    # first scan after the tracker left one unanswered plus the m + 1 scans its earlier
+    # commands still position.
+    dropped = next((k for k in range(n) if k not in live_timing), n)
+    unanswered = next((k for k in range(n) if k not in answered), n)
+    end = min(dropped, unanswered + 2 + DELAY, n)
+    holds = [k for k in range(end) if live_timing[k][1]]
+    twin, twin_timing, _ = _run(graph, "lockstep", tracker,
+                                **({"hold_scans": holds} if holds else {}))
     assert sorted(twin_timing) == list(range(n))
-    assert not any(missed for _, missed in twin_timing.values())
-    # the first scan real time did not measure at its due command (a miss, or a scan it
-    # dropped)
-    first_miss = next((k for k in range(n) if k not in live_timing or live_timing[k][1]), n)
+    assert [k for k in range(n) if twin_timing[k][1]] == holds
     misses = sum(missed for _, missed in live_timing.values())
     # (should this test's reader still lose a scan, it is not compared)
-    compared = [k for k in range(first_miss) if k in live and k in twin]
-    print(f"\n{estimator}: real time equals its twin for scans 0..{first_miss - 1} of {n} "
-          f"({len(compared)} of them received here); {misses} deadline misses in the episode")
-    if first_miss < n // 10:
-        warnings.warn(f"the comparison covered only {first_miss} scans (a busy machine)",
+    compared = [k for k in range(end) if k in live and k in twin]
+    print(f"\n{estimator}: real time equals its twin for scans 0..{end - 1} of {n} "
+          f"({len(compared)} of them received here, {len(holds)} deadline misses among "
+          f"them replayed); {misses} misses in the episode, the first scan left unanswered "
+          f"{unanswered if unanswered < n else 'none'}")
+    if end < n // 10:
+        warnings.warn(f"the comparison covered only {end} scans (a busy machine)",
                       stacklevel=1)
     assert compared and compared[0] == 0
+    first_miss = holds[0] if holds else end
     for k in range(first_miss):
-        assert live_timing[k][0] == twin_timing[k][0] == (max(0, k - 1 - DELAY) if k else -1)
+        assert live_timing[k][0] == (max(0, k - 1 - DELAY) if k else -1), f"scan {k}"
+    for k in range(end):
+        assert live_timing[k] == twin_timing[k], f"scan {k}"
     for k in compared:
         assert list(live[k].counts) == list(twin[k].counts), f"scan {k}"
         np.testing.assert_allclose(point_to_nm(live[k].centre), point_to_nm(twin[k].centre),

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import gc
 import json
+import math
 import os
 import time
 from array import array
@@ -28,8 +29,10 @@ from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
     ParameterDescriptor,
+    ParameterType,
     SetParametersResult,
 )
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -46,7 +49,7 @@ PROFILE_ENV = "DH_TRACKER_PROFILE"
 #: metres per nanometre: parameters are in nm, the wire in m (REP 103)
 M_PER_NM = 1e-9
 
-Value = bool | int | float | str
+Value = bool | int | float | str | tuple[int, ...]
 
 
 @dataclass(frozen=True)
@@ -67,7 +70,9 @@ class Param:
         if self.choices:
             text += f" (one of: {', '.join(self.choices)})"
         desc = ParameterDescriptor(name=self.name, description=text, read_only=self.read_only)
-        if self.low is not None and self.high is not None:
+        if isinstance(self.default, tuple):       # a list of integers (empty by default)
+            desc.type = ParameterType.PARAMETER_INTEGER_ARRAY
+        elif self.low is not None and self.high is not None:
             if isinstance(self.default, bool):
                 pass
             elif isinstance(self.default, int):
@@ -79,7 +84,15 @@ class Param:
         return desc
 
     def check(self, value: Any) -> None:
-        """Raise :class:`ConfigError` if ``value`` is not one of ``choices``."""
+        """Raise :class:`ConfigError` if ``value`` is not one of ``choices`` (or, for a list
+        of integers, if an element is outside [low, high])."""
+        if isinstance(self.default, tuple):
+            low = -math.inf if self.low is None else self.low
+            high = math.inf if self.high is None else self.high
+            if not all(isinstance(v, int) and low <= v <= high for v in value):
+                raise ConfigError(f"{self.name} = {list(value)!r} is invalid; expected a list "
+                                  f"of integers in [{self.low:.0f}, {self.high:.0f}]")
+            return
         if self.choices and value not in self.choices:
             raise ConfigError(f"{self.name} = {value!r} is not allowed; expected one of "
                               f"{', '.join(self.choices)}")
@@ -105,10 +118,24 @@ def declare(node: Node, params: Sequence[Param], also: Sequence[str] = ()) -> di
                         also=[p.name for p in params] + list(also))
     values = {}
     for p in params:
-        node.declare_parameter(p.name, p.default, p.descriptor())
-        values[p.name] = node.get_parameter(p.name).value
+        # A list of integers is declared by its type (rclpy would take an empty default
+        # for a byte array); without an override it stays unset and reads as the default.
+        node.declare_parameter(p.name, Parameter.Type.INTEGER_ARRAY
+                               if isinstance(p.default, tuple) else p.default, p.descriptor())
+        values[p.name] = _value(node, p)
         p.check(values[p.name])
     return values
+
+
+def _value(node: Node, p: Param) -> Any:
+    """The value of declared parameter ``p`` (a list of integers as a tuple; unset: its
+    default)."""
+    if not isinstance(p.default, tuple):
+        return node.get_parameter(p.name).value
+    try:
+        return tuple(int(v) for v in node.get_parameter(p.name).value)
+    except ParameterUninitializedException:
+        return p.default
 
 
 def validate_changes(node: Node, params: Sequence[Param],
@@ -124,7 +151,7 @@ def validate_changes(node: Node, params: Sequence[Param],
     by_name = {p.name: p for p in params}
 
     def on_set(changes: list[Parameter]) -> SetParametersResult:
-        values = {name: node.get_parameter(name).value for name in by_name}
+        values = {name: _value(node, p) for name, p in by_name.items()}
         for change in changes:
             if change.name in by_name:
                 values[change.name] = change.value

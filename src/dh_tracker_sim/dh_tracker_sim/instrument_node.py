@@ -22,7 +22,9 @@ Clock modes (``clock_mode``):
   had not, the scan is a **deadline miss**: counted, the stage held at the previous
   scan's position (as a scan-synchronous driver holds the galvo), and the state's
   lateness recorded when it comes. Whenever no deadline is missed, the episode is the
-  lockstep episode with the same m, count for count. A backlog of more than
+  lockstep episode with the same m, count for count; with its misses given to lockstep as
+  ``hold_scans`` (the stage held at the previous scan's position at those scans), as long
+  as the tracker answered every scan. A backlog of more than
   ``max_catch_up_scans`` is dropped and counted (one warning per episode).
   ``particle/ground_truth`` is built only while someone subscribes.
 
@@ -62,7 +64,7 @@ from dh_tracker_common.core.cdr import (
     PointStampedPacker,
     unpack_point_stamped,
 )
-from dh_tracker_common.core.validation import check_range
+from dh_tracker_common.core.validation import ConfigError, check_range
 from dh_tracker_common.params import (
     M_PER_NM,
     CallbackTiming,
@@ -125,6 +127,11 @@ INSTRUMENT_PARAMS = (
           "m: the command answering scan k acts on scan k + 1 + m (the loop's declared "
           "pipeline delay; in real time a command later than that is a deadline miss and "
           "the stage holds)", 0, 10_000, read_only=True),
+    Param("hold_scans", (),
+          "lockstep: scans measured at the previous scan's stage position, as a deadline "
+          "miss holds the stage in real time (in every episode; empty: none). With a "
+          "real-time episode's missed scans (loop/timing's deadline_missed) lockstep "
+          "replays that episode, its misses included", 1, 2**31, read_only=True),
     Param("result_timeout_s", 30.0,
           "after the last episode, wait at most this long for its episode/result (when a "
           "node, the supervisor, publishes results) before the process exits, s (0: do "
@@ -154,6 +161,10 @@ def build_config(values: dict[str, Any]) -> tuple[PsfConfig, ScanConfig, MotionC
                       rate_hz=values["rate_hz"])
     motion = MotionConfig(diffusion_um2_per_s=values["diffusion_um2_per_s"])
     check_range("episode_duration_s", values["episode_duration_s"], 0.0, 1e5, low_open=True)
+    if values["clock_mode"] != "lockstep" and values["hold_scans"]:
+        raise ConfigError(f"hold_scans = {list(values['hold_scans'])} is a lockstep parameter; "
+                          "expected none in real time, where the stage holds on the loop's "
+                          "own deadline misses")
     return psf, scan, motion
 
 
@@ -214,6 +225,8 @@ class Instrument(Node):
         self._answers: dict[int, tuple[int, list[float]]] = {}
         self._held: list[float] = self._start_nm
         self._held_command = -1
+        # lockstep: the scans to measure at the previous scan's position (hold_scans)
+        self._hold_scans = frozenset(values["hold_scans"])
         # realtime: scans whose due state was late, by that state's scan index: (scan, its
         # deadline steady ns), so the lateness is recorded when the state comes
         self._late: dict[int, tuple[int, int]] = {}
@@ -436,10 +449,15 @@ class Instrument(Node):
         stamp_ns = self._scan_stamp_ns()
         sec, nanosec = divmod(stamp_ns, 1_000_000_000)
         particle = self._trajectory[self._k]
+        held = False
         if stage is None:
             stage = self._delayed[0] if self._delay and self._delayed else self._stage_nm
+            command = max(0, self._k - 1 - self._delay)
             if self._k == 0:
-                stage = self._start_nm
+                stage, command = self._start_nm, -1
+            elif self._k in self._hold_scans:        # a real-time miss, replayed
+                stage, command, held = self._held, self._held_command, True
+            self._held, self._held_command = stage, command
         pre = self._pre
         if pre is not None and pre[0] == self._episode and pre[1] == self._k \
                 and pre[2] is stage:
@@ -464,8 +482,9 @@ class Instrument(Node):
         self.scans_published += 1
         if self._lockstep and self._k != self._timed_k:
             self._timed_k = self._k                 # (not again for a re-sent scan)
-            self._time_scan(self._k, max(0, self._k - 1 - self._delay) if self._k else -1,
-                            False, math.nan)
+            if held:
+                self.deadline_misses += 1
+            self._time_scan(self._k, self._held_command, held, math.nan)
         self._pending_ns = stamp_ns
         self._sent_at = self._steady.now()
 
