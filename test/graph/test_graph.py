@@ -191,6 +191,15 @@ def test_bad_parameters_are_refused(graph):
     proc = graph.start("instrument", clock_mode="sometimes")
     assert proc.wait(20) != 0
     assert "clock_mode = 'sometimes'" in graph.log("instrument")
+    # a list of integers: each element in range, and the misses to replay are lockstep's
+    proc = graph.start("instrument", hold_scans=[3, 0])
+    assert proc.wait(20) != 0
+    assert "hold_scans = [3, 0] is invalid; expected a list of integers in [1, " \
+        in graph.log("instrument")
+    proc = graph.start("instrument", clock_mode="realtime", hold_scans=[3])
+    assert proc.wait(20) != 0
+    assert "hold_scans = [3] is a lockstep parameter" in graph.log("instrument")
+    assert "Traceback" not in graph.log("instrument")
 
 def test_runtime_parameter_change_is_validated(graph):
     from rcl_interfaces.srv import SetParameters
