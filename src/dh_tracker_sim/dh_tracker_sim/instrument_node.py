@@ -359,7 +359,9 @@ class Instrument(Node):
         fresh = (f", {self.deadline_misses} deadline misses (loop delay {self._delay} scans; "
                  f"{self.late_states} late states came, the latest "
                  f"{self.max_lateness_ns / 1000:.0f} us late), {self.scans_dropped} dropped"
-                 if not self._lockstep else "")
+                 if not self._lockstep else
+                 f", {self.deadline_misses} held as real-time misses (hold_scans)"
+                 if self.deadline_misses else "")
         if self.scans_dropped:
             self.get_logger().warn(f"episode {self._episode}: {self.scans_dropped} scans were "
                                    "dropped (the instrument fell more than max_catch_up_scans "
