@@ -86,8 +86,9 @@ def summary(raw: dict, seconds: float) -> dict:
     pairs = [(start * 1e-9, length * 1e-6)
              for start, length in zip(raw["starts_ns"], raw["lengths_ns"], strict=True)]
     throttled = [ms for _, ms in pairs if ms >= THROTTLE_MS]
-    lengths_ms = [ms for _, ms in pairs if ms < THROTTLE_MS]
-    r, period = coherence([t for t, ms in pairs if ms < THROTTLE_MS])
+    kept = [(t, ms) for t, ms in pairs if ms < THROTTLE_MS]
+    lengths_ms = [ms for _, ms in kept]
+    r, period = coherence([t for t, _ in kept])
     return {"gaps": len(lengths_ms), "gap_ms_total": round(sum(lengths_ms), 2),
             "throttled": len(throttled), "throttled_ms_total": round(sum(throttled), 2),
             "over_0_5_ms": sum(1 for v in lengths_ms if v > 0.5),

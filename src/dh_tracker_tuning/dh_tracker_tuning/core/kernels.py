@@ -491,8 +491,10 @@ def _spread_rows(kernel, args: tuple, n_rows: int, n_threads: int) -> None:
     the calling one included: each takes the next block of rows when it has finished one,
     a block being 1 / (2 n_threads) of the rows still to take (OpenMP's guided schedule:
     large blocks first, single rows at the end, so rows lost early leave no thread idle).
-    The kernel runs without the GIL, and no threading layer of numba's is involved, so
-    this is fork-safe; one thread runs everything in the calling thread."""
+    The kernel runs without the GIL and never enters a parallel region of numba's, so a
+    forked worker may run it (``threads=None`` in :func:`run_rows` still reads numba's
+    thread count, which starts numba's threading layer once, idle); one thread runs
+    everything in the calling thread."""
     if n_threads == 1:
         kernel(0, n_rows, *args)
         return
