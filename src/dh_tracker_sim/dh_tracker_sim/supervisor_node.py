@@ -129,16 +129,23 @@ class Supervisor(Node):
         self._truth_from_seed = bool(self._values["truth_from_seed"])
         self._warned_no_centres = False      # truth_from_seed: loop/timing without them
         scan_qos = queue_qos(int(self._values["scan_queue_depth"]))
+        self._end_client = self.create_client(Trigger, topics.END_EPISODE_SERVICE)
+        # The instrument's first scan waits for this node's photon_scan reader (lockstep) or
+        # its loop/timing reader (real time): each is created after every other reader, so
+        # once the instrument sees it, it has matched the others too (a participant
+        # announces its readers in the order they were created). Created first, the
+        # photon_scan reader let an episode start before the ground-truth reader had
+        # matched: the instrument built no ground truth for it and no result came.
+        self.create_subscription(EpisodeEvent, topics.EPISODE_EVENT, self._on_event,
+                                 topics.EVENTS_QOS)
+        if not self._truth_from_seed:
+            self.create_subscription(PointStamped, topics.GROUND_TRUTH,
+                                     timing.wrap("on_truth", self._on_truth), topics.LOOP_QOS)
+        self.create_subscription(LoopTiming, topics.LOOP_TIMING, self._on_timing,
+                                 topics.LOOP_QOS)
         if not self._truth_from_seed:
             self.create_subscription(PhotonScan, topics.PHOTON_SCAN,
                                      timing.wrap("on_scan", self._on_scan), scan_qos, raw=True)
-            self.create_subscription(PointStamped, topics.GROUND_TRUTH,
-                                     timing.wrap("on_truth", self._on_truth), topics.LOOP_QOS)
-        self.create_subscription(EpisodeEvent, topics.EPISODE_EVENT, self._on_event,
-                                 topics.EVENTS_QOS)
-        self.create_subscription(LoopTiming, topics.LOOP_TIMING, self._on_timing,
-                                 topics.LOOP_QOS)
-        self._end_client = self.create_client(Trigger, topics.END_EPISODE_SERVICE)
         # Scans and ground truth arrive on separate topics: pair them by stamp, then account
         # them in scan order per episode, whatever order the messages came in.
         # Only what the metrics need is kept: positions in nm, total counts, points.
