@@ -140,3 +140,44 @@ def test_env_sh_applies_the_profile_and_subnet_opts_out():
     subnet = run("export ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET;")
     assert subnet["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
     assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in subnet
+
+
+def test_a_reader_started_before_the_graph_matches_its_writers_promptly(graph):
+    """A participant learns of a newer one from the newer one's initial announcements, and
+    the newer one of it only from its periodic announcement: with Fast DDS's 3 s period, a
+    reader created before the writers (a recorder, a live view) matched them up to ~2.8 s
+    after they were created. The profile's 0.5 s period bounds that wait. Four writers,
+    each in a participant of its own, created at seeded random phases of the older
+    participant's period."""
+    import random
+
+    import rclpy
+    from rclpy.context import Context
+    from std_msgs.msg import Empty
+
+    older = Context()
+    rclpy.init(context=older, domain_id=graph.domain)
+    reader = rclpy.create_node("older_reader", context=older)
+    delays = []
+    rng = random.Random(7)
+    try:
+        time.sleep(1.2)                  # the older participant's initial announcements end
+        for trial in range(4):
+            topic = f"/discovery_probe_{trial}"
+            reader.create_subscription(Empty, topic, lambda _m: None, 10)
+            newer = Context()
+            rclpy.init(context=newer, domain_id=graph.domain)
+            node = rclpy.create_node(f"newer_writer_{trial}", context=newer)
+            node.create_publisher(Empty, topic, 10)
+            created = time.monotonic()
+            while not reader.count_publishers(topic) and time.monotonic() - created < 5.0:
+                time.sleep(0.005)
+            delays.append(time.monotonic() - created)
+            node.destroy_node()
+            rclpy.shutdown(context=newer)
+            time.sleep(rng.uniform(0.1, 0.6))
+    finally:
+        reader.destroy_node()
+        rclpy.shutdown(context=older)
+    # 0.5 s period + the announcement's trip and the graph cache's update (~10 ms here)
+    assert max(delays) < 1.5, delays

@@ -52,6 +52,16 @@
     <participant profile_name="dh_tracker_loopback" is_default_profile="true">
       <rtps>
         <builtin>
+          <!-- A participant learns of one created after it from that one's initial
+               announcements, but the newer one learns of the older only from the older's
+               periodic announcement (default every 3 s), and no endpoint matches before:
+               a reader started before the graph (a recorder, a live view, a test) matched
+               the graph's writers 0-2.8 s after they were created (8 tries), 0-0.44 s
+               with a period of 0.5 s. Each announcement is one small message to each
+               known participant. -->
+          <discovery_config>
+            <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
+          </discovery_config>
           <!-- discovery: unicast to 127.0.0.1 only; no multicast locator is created when
                a unicast one is given -->
           <initialPeersList>
