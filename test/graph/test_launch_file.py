@@ -22,12 +22,14 @@ import pytest
 
 from dh_tracker_bringup import graph
 from dh_tracker_bringup.graph_description import (
+    AUTO_LAYOUT,
     LAYOUTS,
     loop_delay_scans,
     params_files,
     process_env,
     processes,
     realtime_priority,
+    resolve_layout,
     selection_files,
     tuned_params_file,
 )
@@ -167,7 +169,8 @@ def _merged(nodes) -> dict:
     import yaml
 
     merged: dict = {}
-    files = next(n.kwargs["parameters"] for n in nodes if n.kwargs["executable"] == "instrument")
+    files = next(n.kwargs["parameters"] for n in nodes if n.kwargs["executable"] == "instrument"
+                 or "instrument" in n.kwargs["arguments"])
     for f in files:
         for node, section in (yaml.safe_load(open(f)) or {}).items():
             merged.setdefault(node, {}).update(section.get("ros__parameters", {}))
@@ -200,6 +203,19 @@ def test_launch_arguments_set_the_loop_delay_estimator_and_tuned_settings(launch
 
         shipped = yaml.safe_load(open(tuned))["instrument"]["ros__parameters"]
         assert p["instrument"]["peak_counts"] == shipped["peak_counts"]
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_the_default_layout_is_the_clock_modes(launch_stubs, mode):
+    """layout auto: the instrument and stage in one process in real time (the shape of a
+    hardware deployment), every node in its own in lockstep; as the graph command."""
+    assert AUTO_LAYOUT == {"realtime": "sim_hardware", "lockstep": "separate"}
+    nodes = _launch({"clock_mode": mode})
+    assert [_as_command(n) for n in nodes] == [_as_command(n) for n in _launch(
+        {"clock_mode": mode, "layout": AUTO_LAYOUT[mode]})]
+    assert resolve_layout(mode, "single") == "single"
+    args = graph._parse(["--clock-mode", mode])
+    assert resolve_layout(args.clock_mode, args.layout) == AUTO_LAYOUT[mode]
 
 
 def test_launch_file_rejects_an_unknown_layout(launch_stubs):

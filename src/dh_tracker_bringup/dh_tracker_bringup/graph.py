@@ -28,7 +28,6 @@ from dh_tracker_sim.core.report import format_summary
 
 from .graph_description import (
     CLOCK_MODES,
-    DEFAULT_LAYOUT,
     FOXGLOVE,
     LAYOUTS,
     RECORDER,
@@ -40,6 +39,7 @@ from .graph_description import (
     process_env,
     processes,
     realtime_priority,
+    resolve_layout,
     selection_files,
     viewer_processes,
 )
@@ -128,8 +128,10 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--clock-mode", choices=CLOCK_MODES, default="lockstep",
                         help="lockstep: deterministic, as fast as the machine allows; "
                              "realtime: 2 kHz timers, as hardware")
-    parser.add_argument("--layout", choices=tuple(LAYOUTS), default=DEFAULT_LAYOUT,
-                        help="which nodes share a process (separate: one process per node)")
+    parser.add_argument("--layout", choices=("auto",) + tuple(LAYOUTS), default="auto",
+                        help="which nodes share a process (separate: one process per node; "
+                             "sim_hardware: instrument and stage in one; default auto: "
+                             "sim_hardware in real time, separate in lockstep)")
     parser.add_argument("--params-file", action="append", default=[],
                         help="extra params file, loaded after the defaults (repeatable)")
     parser.add_argument("--duration-s", type=float, help="episode length, s")
@@ -234,6 +236,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as error:
         print(f"graph: --realtime-priority: {error}", file=sys.stderr)
         return 2
+    args.layout = resolve_layout(args.clock_mode, args.layout)
     try:
         chosen = selection_files(args.clock_mode, args.layout, loop_delay=args.loop_delay_scans,
                                  estimator=args.estimator,

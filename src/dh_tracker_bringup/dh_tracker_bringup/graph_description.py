@@ -3,7 +3,7 @@
 ``hardware`` nodes are the instrument side of the hardware contract; with
 ``use_sim_hardware`` false they are left out and real drivers provide their topics.
 
-A *layout* (:data:`LAYOUTS`) says which nodes share a process: ``separate`` (default) runs
+A *layout* (:data:`LAYOUTS`) says which nodes share a process: ``separate`` runs
 each node in its own process; ``sim_hardware`` runs the simulated instrument and stage in
 one container process (on real hardware the photon counter and galvo are one box too), so
 the stage/state hop stays inside the process; ``tracker_apart`` also puts the supervisor
@@ -11,7 +11,9 @@ the stage/state hop stays inside the process; ``tracker_apart`` also puts the su
 same on real hardware, is the only other process and a scan crosses processes only twice
 (photon_scan out, stage/command back); ``single`` runs all four nodes in one process (the
 fastest lockstep simulation). The nodes stay separate nodes with their own
-names and parameters in every layout. bench/bench_graph.py measures them.
+names and parameters in every layout. ``auto`` (:func:`resolve_layout`, the default of the
+graph command and the launch file) is ``sim_hardware`` in real time and ``separate`` in
+lockstep. bench/bench_graph.py measures them.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 __all__ = [
+    "AUTO_LAYOUT",
     "CLOCK_MODES",
     "DEFAULT_LAYOUT",
     "DEFAULT_REALTIME_PRIORITY",
@@ -43,6 +46,7 @@ __all__ = [
     "processes",
     "realtime_priority",
     "resolve_estimator",
+    "resolve_layout",
     "selection_files",
     "tuned_params_file",
     "viewer_processes",
@@ -177,6 +181,12 @@ LAYOUTS: dict[str, tuple[tuple[str, ...], ...]] = {
     "single": (("instrument", "stage", "tracker", "supervisor"),),
 }
 DEFAULT_LAYOUT = "separate"
+#: the layout per clock mode for ``layout`` auto: in real time the simulated instrument and
+#: stage share a process, as a photon counter and its galvo share one driver on real
+#: hardware, beside the tracker's own process (one loop hop fewer between processes: on the
+#: 2-core machine it held the particle in more plain real-time runs than ``separate``,
+#: docs/performance.md); in lockstep every node in its own process, every hop on the wire
+AUTO_LAYOUT = {"realtime": "sim_hardware", "lockstep": DEFAULT_LAYOUT}
 
 #: the loop's declared delay m in real time, per layout (the command answering scan k acts
 #: on scan k + 1 + m): the round trip scan -> command -> state, measured on the 2-core
@@ -184,6 +194,19 @@ DEFAULT_LAYOUT = "separate"
 #: of the scans (p50 ~570 us in ``separate``, ~410 us in ``sim_hardware``, p99 ~560 us in
 #: ``single``), so m = 1: the state must arrive within two periods of its scan's due time
 RT_LOOP_DELAY_SCANS = {"separate": 1, "sim_hardware": 1, "tracker_apart": 1, "single": 1}
+
+
+def resolve_layout(clock_mode: str, requested: str | None = None) -> str:
+    """A layout of :data:`LAYOUTS`; ``auto`` / None / '': AUTO_LAYOUT of the clock mode.
+
+    Raises:
+        ValueError: for another name.
+    """
+    if requested is None or str(requested).strip() in ("", "auto"):
+        return AUTO_LAYOUT[clock_mode]
+    if requested not in LAYOUTS:
+        raise ValueError(f"layout = {requested!r}; expected auto, {', '.join(LAYOUTS)}")
+    return str(requested)
 
 
 def loop_delay_scans(clock_mode: str, layout: str = DEFAULT_LAYOUT,

@@ -1,5 +1,5 @@
 """ros2 launch dh_tracker_bringup tracker.launch.py [clock_mode:=realtime] [use_sim_hardware:=false]
-                                                    [layout:=sim_hardware] [params_file:=FILE]
+                                                    [layout:=separate] [params_file:=FILE]
                                                     [realtime_priority:=80]
                                                     [loop_delay_scans:=1] [estimator:=ml]
                                                     [diffusion_um2_per_s:=5]
@@ -7,8 +7,10 @@
 
 Starts the nodes of dh_tracker_bringup.graph_description.GRAPH with the installed params
 files, one process per node or grouped in containers as the layout says
-(graph_description.LAYOUTS). With use_sim_hardware:=false the simulated instrument and
-stage are left out, for real drivers that provide photon_scan and stage/state.
+(graph_description.LAYOUTS; the default, auto, is sim_hardware in real time and separate
+in lockstep, as the graph command's). With use_sim_hardware:=false the simulated
+instrument and stage are left out, for real drivers that provide photon_scan and
+stage/state.
 
 Like the ``graph`` command, the launch ends when the process holding the instrument exits
 (it does after its last episode with ``shutdown_when_done``, the default, once the
@@ -41,7 +43,6 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 from dh_tracker_bringup.graph_description import (
-    DEFAULT_LAYOUT,
     FOXGLOVE,
     LAYOUTS,
     ProcessSpec,
@@ -51,6 +52,7 @@ from dh_tracker_bringup.graph_description import (
     process_env,
     processes,
     realtime_priority,
+    resolve_layout,
     selection_files,
     viewer_processes,
 )
@@ -67,7 +69,7 @@ def _nodes(context):
     mode = LaunchConfiguration("clock_mode").perform(context)
     sim = LaunchConfiguration("use_sim_hardware").perform(context).lower() in ("true", "1")
     extra = LaunchConfiguration("params_file").perform(context)
-    layout = LaunchConfiguration("layout").perform(context)
+    layout = resolve_layout(mode, LaunchConfiguration("layout").perform(context))
     d = LaunchConfiguration("diffusion_um2_per_s").perform(context).strip()
     files = params_files(mode) + selection_files(
         mode, layout, loop_delay=LaunchConfiguration("loop_delay_scans").perform(context),
@@ -130,8 +132,9 @@ def generate_launch_description():
                               description="lockstep (deterministic) or realtime (2 kHz timers)"),
         DeclareLaunchArgument("use_sim_hardware", default_value="true",
                               description="start the simulated instrument and stage"),
-        DeclareLaunchArgument("layout", default_value=DEFAULT_LAYOUT,
-                              description="which nodes share a process: "
+        DeclareLaunchArgument("layout", default_value="auto",
+                              description="which nodes share a process: auto ("
+                                          "sim_hardware in realtime, separate in lockstep), "
                                           + ", ".join(LAYOUTS)),
         DeclareLaunchArgument("realtime_priority", default_value="auto",
                               description="SCHED_FIFO priority of the loop processes "
