@@ -14,6 +14,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/EpisodeEvent.msg"
   "msg/TuningProgress.msg"
   "msg/LoopTiming.msg"
+  "srv/EndEpisode.srv"
   DEPENDENCIES builtin_interfaces std_msgs geometry_msgs
 )
 

@@ -251,7 +251,8 @@ def test_graph_help_shows_defaults_and_what_zero_episodes_means(graph):
     out = _run([str(_exe("dh_tracker_bringup", "graph")), "--help"], graph.env, ROOT)
     assert out.returncode == 0
     text = " ".join(out.stdout.split())
-    assert "(default: lockstep)" in text and "(default: separate)" in text
+    assert "(default: lockstep)" in text and "(default: auto)" in text
+    assert "sim_hardware in real time, separate in lockstep" in text
     assert "0: run episodes forever, until Ctrl-C" in text
 
 

@@ -54,7 +54,6 @@ from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
-from std_srvs.srv import Trigger
 
 from dh_tracker_common import topics
 from dh_tracker_common.conversions import ns_to_stamp
@@ -74,6 +73,7 @@ from dh_tracker_common.params import (
     validate_changes,
 )
 from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult, LoopTiming, PhotonScan
+from dh_tracker_msgs.srv import EndEpisode
 
 from .core.config import MotionConfig, PsfConfig, ScanConfig
 from .core.instrument import SingleScanMeasurer
@@ -203,7 +203,7 @@ class Instrument(Node):
         state_qos.depth = STATE_READER_DEPTH
         self.create_subscription(PointStamped, topics.STAGE_STATE,
                                  timing.wrap("on_state", self._on_state), state_qos, raw=True)
-        self.create_service(Trigger, topics.END_EPISODE_SERVICE, self._on_end_request)
+        self.create_service(EndEpisode, topics.END_EPISODE_SERVICE, self._on_end_request)
         # (episode, seed) of the results published so far: the process exits once the last
         # episode's result is out, so a launch that ends with this process has the result
         self._reported: set[tuple[int, int]] = set()
@@ -385,11 +385,15 @@ class Instrument(Node):
         msg.header.frame_id = str(self._values["frame_id"])
         self._event_pub.publish(msg)
 
-    def _on_end_request(self, request: Trigger.Request,
-                        response: Trigger.Response) -> Trigger.Response:
+    def _on_end_request(self, request: EndEpisode.Request,
+                        response: EndEpisode.Response) -> EndEpisode.Response:
         with self._lock:
-            if not self._running:
-                response.success, response.message = False, "no episode is running"
+            if not self._running or request.episode_index != self._episode:
+                # (a loss found after its episode ended on its own must not end the next)
+                response.success = False
+                response.message = (f"episode {request.episode_index} is not running"
+                                    + (f" (episode {self._episode} is)" if self._running
+                                       else ""))
                 return response
             response.success = True
             response.message = f"ended episode {self._episode} at scan {self._k}"

@@ -15,8 +15,8 @@ each scan's centre and total count from ``loop/timing``, the instrument's 100 Hz
 found at most one batch, 10 ms, later). No 2 kHz stream reaches it: a reader off the loop
 that falls behind at 2 kHz (this one runs at normal scheduling beside the loop's SCHED_FIFO
 processes) made the loop's writers repair it in bursts, and real-time runs stalled for
-20-200 ms (docs/performance.md). In lockstep it takes each scan raw in a callback and
-pairs it with the ground truth by stamp.
+20-200 ms (docs/performance.md). In lockstep it takes the scans and the ground truth
+every 10 ms, as CDR bytes, from readers that no executor spins, and pairs them by stamp.
 
 The loop's timing (``loop/timing``, from the instrument) gives each episode's deadline
 misses: the result reports those among the tracked scans, the loop's declared delay and
@@ -35,10 +35,14 @@ from typing import Any
 import numpy as np
 from geometry_msgs.msg import PointStamped
 from rclpy.node import Node
-from std_srvs.srv import Trigger
 
 from dh_tracker_common import topics
-from dh_tracker_common.core.cdr import CdrError, PhotonScanView, unpack_photon_scan
+from dh_tracker_common.core.cdr import (
+    CdrError,
+    PhotonScanView,
+    unpack_photon_scan,
+    unpack_point_stamped,
+)
 from dh_tracker_common.core.validation import check_range
 from dh_tracker_common.params import (
     CallbackTiming,
@@ -48,7 +52,9 @@ from dh_tracker_common.params import (
     run_node,
     validate_changes,
 )
+from dh_tracker_common.view import Tap
 from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult, LoopTiming, PhotonScan
+from dh_tracker_msgs.srv import EndEpisode
 
 from .core.metrics import MetricsAccumulator
 from .core.physics import brownian_trajectory_nm
@@ -116,6 +122,8 @@ class Supervisor(Node):
     MAX_PENDING = 200
     #: a result waits at most this long for the loop/timing of its tracked scans, s
     TIMING_WAIT_S = 0.5
+    #: lockstep: how often the scans and the ground truth are taken, s
+    TAKE_PERIOD_S = 0.01
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("supervisor", **kwargs)
@@ -129,7 +137,7 @@ class Supervisor(Node):
         self._truth_from_seed = bool(self._values["truth_from_seed"])
         self._warned_no_centres = False      # truth_from_seed: loop/timing without them
         scan_qos = queue_qos(int(self._values["scan_queue_depth"]))
-        self._end_client = self.create_client(Trigger, topics.END_EPISODE_SERVICE)
+        self._end_client = self.create_client(EndEpisode, topics.END_EPISODE_SERVICE)
         # The instrument's first scan waits for this node's photon_scan reader (lockstep) or
         # its loop/timing reader (real time): each is created after every other reader, so
         # once the instrument sees it, it has matched the others too (a participant
@@ -138,14 +146,20 @@ class Supervisor(Node):
         # matched: the instrument built no ground truth for it and no result came.
         self.create_subscription(EpisodeEvent, topics.EPISODE_EVENT, self._on_event,
                                  topics.EVENTS_QOS)
-        if not self._truth_from_seed:
-            self.create_subscription(PointStamped, topics.GROUND_TRUTH,
-                                     timing.wrap("on_truth", self._on_truth), topics.LOOP_QOS)
+        # Lockstep: every scan and its ground truth, as CDR bytes, taken in batches every
+        # TAKE_PERIOD_S from readers that no executor spins: ~40 us of CPU per message
+        # against ~100 us for a callback (bench/bench_transport.py), and no Python thread
+        # woken at the loop's rate. Nothing waits for this node; it accounts what it took.
+        self._tap = None if self._truth_from_seed else Tap(self)
+        if self._tap is not None:
+            self._tap.subscribe(PointStamped, topics.GROUND_TRUTH, raw=True,
+                                qos=topics.LOOP_QOS)
         self.create_subscription(LoopTiming, topics.LOOP_TIMING, self._on_timing,
                                  topics.LOOP_QOS)
-        if not self._truth_from_seed:
-            self.create_subscription(PhotonScan, topics.PHOTON_SCAN,
-                                     timing.wrap("on_scan", self._on_scan), scan_qos, raw=True)
+        if self._tap is not None:
+            self._tap.subscribe(PhotonScan, topics.PHOTON_SCAN, raw=True, qos=scan_qos)
+            self._take_scans = timing.wrap("take scans", self._take)
+            self.create_timer(self.TAKE_PERIOD_S, self._take_scans)
         # Scans and ground truth arrive on separate topics: pair them by stamp, then account
         # them in scan order per episode, whatever order the messages came in.
         # Only what the metrics need is kept: positions in nm, total counts, points.
@@ -224,10 +238,24 @@ class Supervisor(Node):
                 return
         self._publish(episode, episode.end_stamp)
 
-    def _on_truth(self, msg: PointStamped) -> None:
-        stamp, p = msg.header.stamp, msg.point
-        key = stamp.sec * 1_000_000_000 + stamp.nanosec
-        self._truth[key] = (p.x * 1e9, p.y * 1e9, p.z * 1e9)
+    def _take(self) -> None:
+        """Lockstep: account the ground truth and the scans that came since the last take
+        (each pairs with the other by stamp, in whatever order they came)."""
+        assert self._tap is not None
+        for data in self._tap.take(topics.GROUND_TRUTH):
+            self._on_truth(data)
+        for data in self._tap.take(topics.PHOTON_SCAN):
+            self._on_scan(data)
+
+    def _on_truth(self, data: bytes) -> None:
+        try:
+            msg = unpack_point_stamped(data)
+        except CdrError as error:
+            self.get_logger().error(f"ignoring a malformed ground truth: {error}",
+                                    throttle_duration_sec=1.0)
+            return
+        key = msg.sec * 1_000_000_000 + msg.nanosec
+        self._truth[key] = (msg.x * 1e9, msg.y * 1e9, msg.z * 1e9)
         self._match(key)
 
     def _unpack(self, data: bytes) -> PhotonScanView | None:
@@ -289,7 +317,7 @@ class Supervisor(Node):
                 if self._values["end_episode_on_loss"]:
                     self._publish(episode, None)
                     if self._end_client.service_is_ready():
-                        self._end_client.call_async(Trigger.Request())
+                        self._end_client.call_async(EndEpisode.Request(episode_index=index))
                     continue
             self._advance(index)
 
@@ -345,7 +373,7 @@ class Supervisor(Node):
             if not alive[0] and self._values["end_episode_on_loss"]:
                 self._publish(episode, None)
                 if self._end_client.service_is_ready():
-                    self._end_client.call_async(Trigger.Request())
+                    self._end_client.call_async(EndEpisode.Request(episode_index=index))
                 return
         if episode.expected_scans is not None and episode.next_scan >= episode.expected_scans:
             self._publish(episode, episode.end_stamp)
@@ -411,6 +439,8 @@ class Supervisor(Node):
 
     def destroy_node(self) -> None:
         self._timing.write(episodes_published=len(self.results))
+        if self._tap is not None:
+            self._tap.destroy()
         super().destroy_node()
 
 
