@@ -63,3 +63,30 @@ def test_a_second_signal_during_the_clean_up_still_exits_with_status_0(graph):
     for name, proc in graph.procs.items():
         assert proc.returncode == 0, (name, proc.returncode, graph.log(name)[-2000:])
         assert "Traceback" not in graph.log(name), graph.log(name)[-2000:]
+
+
+def test_an_end_request_names_its_episode(graph):
+    """The supervisor asks the instrument to end a lost episode by its index: a request for
+    an episode that already ended on its own (a loss found late) is refused and the
+    running episode goes on; the right index ends it."""
+    from dh_tracker_msgs.srv import EndEpisode
+
+    graph.start("stage")
+    graph.start("instrument", episode_duration_s=1000.0, min_scan_subscribers=0)
+    graph.wait_for(lambda: "episode 0 started" in graph.log("instrument"), 60,
+                   "the episode's start")
+    client = graph.node.create_client(EndEpisode, topics.END_EPISODE_SERVICE)
+    graph.wait_for(client.service_is_ready, 30, "the instrument's end_episode service")
+
+    def call(index):
+        future = client.call_async(EndEpisode.Request(episode_index=index))
+        graph.wait_for(future.done, 30, f"the answer to ending episode {index}")
+        return future.result()
+
+    stale = call(1)
+    assert not stale.success and stale.message == "episode 1 is not running (episode 0 is)"
+    time.sleep(0.3)
+    assert "episode 0 ended" not in graph.log("instrument")
+    ended = call(0)
+    assert ended.success and ended.message.startswith("ended episode 0 at scan ")
+    graph.wait_for(lambda: "episode 0 ended" in graph.log("instrument"), 30, "the end")
