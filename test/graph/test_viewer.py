@@ -171,10 +171,12 @@ def test_the_sim_viewer_from_the_seed_shows_the_ground_truth(graph):
     graph.wait_for(lambda: graph.node.count_publishers("/" + view.ERROR) >= 1, 60,
                    "the sim_viewer's viewer/error")
     # photon_scan: tracker, supervisor, this test; loop/timing: the sim_viewer (scan 0's
-    # batch carries the particle's start)
+    # batch carries the particle's start) and the supervisor, which reads it too: waiting
+    # for one reader let the episode start once the supervisor's was matched, before the
+    # sim_viewer's, and the sim_viewer never saw scan 0 (no particle, nothing published)
     n_scans = 4000
     instrument = graph.start("instrument", episode_duration_s=n_scans / 2000.0,
-                             min_scan_subscribers=3, min_timing_subscribers=1)
+                             min_scan_subscribers=3, min_timing_subscribers=2)
     graph.wait_for(lambda: instrument.poll() is not None, 120, "the episode's end")
     assert instrument.returncode == 0, graph.log("instrument")[-2000:]
     graph.wait_for(lambda: len(graph.received(topics.PHOTON_SCAN)) >= n_scans, 30,
