@@ -107,7 +107,12 @@ def test_live_view_over_foxglove_in_the_graph_and_in_the_bag(graph, tmp_path):
     rates.write_text(yaml.safe_dump({n: {"ros__parameters": {"display_rate_hz": RATE_HZ}}
                                      for n in ("tracker_viewer", "sim_viewer")}))
     log = open(tmp_path / "graph.log", "w")
-    proc = subprocess.Popen([str(GRAPH), "--duration-s", "8", "--viewer", "--foxglove",
+    # The loop in one process (`single`) takes one core in lockstep and leaves the other to
+    # the viewers, the bridge and the recorder (nice 10, off the loop). With a lockstep loop
+    # of four processes on both cores they ran mostly after the episode, in the graph's
+    # last half second, and the bridge once forwarded no tracker markers at all.
+    proc = subprocess.Popen([str(GRAPH), "--duration-s", "8", "--layout", "single",
+                             "--viewer", "--foxglove",
                              str(port), "--record", str(bag), "--plot", str(png),
                              "--params-file", str(rates), "--timeout-s", "150"],
                             env=graph.env, stdout=log, stderr=subprocess.STDOUT)
