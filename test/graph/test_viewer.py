@@ -98,6 +98,7 @@ async def watch(port: int, deadline_s: float) -> dict:
     return seen
 
 
+@pytest.mark.alone    # beside a second worker's tests the nice-10 viewers and bridge starved
 def test_live_view_over_foxglove_in_the_graph_and_in_the_bag(graph, tmp_path):
     from rclpy.serialization import deserialize_message
     from visualization_msgs.msg import MarkerArray
