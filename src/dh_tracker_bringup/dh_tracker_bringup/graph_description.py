@@ -82,6 +82,11 @@ GRAPH = (
 DEFAULT_REALTIME_PRIORITY = 80
 
 
+def _is_auto(requested: object) -> bool:
+    """Whether a choice asks for its default: None, '' or ``auto``."""
+    return requested is None or str(requested).strip() in ("", "auto")
+
+
 def realtime_priority(clock_mode: str, requested: str | int | None = None) -> int:
     """The SCHED_FIFO priority of the loop processes: ``requested`` (an int, or ``auto`` /
     None / '' for the default: DEFAULT_REALTIME_PRIORITY in real time, 0 in lockstep).
@@ -89,7 +94,7 @@ def realtime_priority(clock_mode: str, requested: str | int | None = None) -> in
     Raises:
         ValueError: for a priority outside 0-99 or text that is not a number.
     """
-    if requested is None or str(requested).strip() in ("", "auto"):
+    if _is_auto(requested):
         return DEFAULT_REALTIME_PRIORITY if clock_mode == "realtime" else 0
     value = int(requested)
     if not 0 <= value <= 99:
@@ -202,7 +207,7 @@ def resolve_layout(clock_mode: str, requested: str | None = None) -> str:
     Raises:
         ValueError: for another name.
     """
-    if requested is None or str(requested).strip() in ("", "auto"):
+    if _is_auto(requested):
         return AUTO_LAYOUT[clock_mode]
     if requested not in LAYOUTS:
         raise ValueError(f"layout = {requested!r}; expected auto, {', '.join(LAYOUTS)}")
@@ -218,7 +223,7 @@ def loop_delay_scans(clock_mode: str, layout: str = DEFAULT_LAYOUT,
     Raises:
         ValueError: for a delay below 0 or text that is not a number.
     """
-    if requested is None or str(requested).strip() in ("", "auto"):
+    if _is_auto(requested):
         return RT_LOOP_DELAY_SCANS.get(layout, 1) if clock_mode == "realtime" else 0
     value = int(requested)
     if not 0 <= value <= 10_000:
@@ -272,7 +277,7 @@ def resolve_estimator(clock_mode: str, requested: str | None = None) -> str:
     Raises:
         ValueError: for another name.
     """
-    if requested is None or str(requested).strip() in ("", "auto"):
+    if _is_auto(requested):
         return AUTO_ESTIMATOR[clock_mode]
     if requested not in ("halves", "ml"):
         raise ValueError(f"estimator = {requested!r}; expected auto, halves or ml")
