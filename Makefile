@@ -76,15 +76,15 @@ $(BUILD_STAMP): $(ROS_STAMP) $(SRC_FILES) $(SRC_LIST) env.sh
 	$(VENV)/bin/python -m compileall -q -j 0 install > /dev/null
 	@touch $@
 
-# Every test but the real-time and `alone` ones on TEST_WORKERS pytest-xdist workers (each
-# worker its own range of ROS domains, test/conftest.py; tests in one xdist_group share one),
-# then the real-time ones and those marked `alone`, one at a time, with nothing beside them.
+# Every test but the real-time ones on TEST_WORKERS pytest-xdist workers (each worker its
+# own range of ROS domains, test/conftest.py; tests in one xdist_group share one), then the
+# real-time ones, one at a time, with nothing beside them.
 TEST_WORKERS ?= 2
 PYTEST := python -m pytest -q
 test: build
 	. ./env.sh && ruff check $(RUFF_EXCLUDE) . \
-	  && $(PYTEST) -n $(TEST_WORKERS) --dist loadgroup -m "not realtime and not alone" test \
-	  && $(PYTEST) -m "realtime or alone" test
+	  && $(PYTEST) -n $(TEST_WORKERS) --dist loadgroup -m "not realtime" test \
+	  && $(PYTEST) -m realtime test
 
 # No DDS, no colcon build: the numerics and the package layout, for the edit loop; the
 # long core tests (marked slow) run in `make test` only.

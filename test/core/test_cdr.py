@@ -13,6 +13,7 @@ from dh_tracker_common.core.cdr import (
     unpack_photon_scan,
     unpack_point_stamped,
 )
+from dh_tracker_common.unpack import unpack_or_log
 
 FRAMES = ["", "s", "st", "stage", "abcdefg", "abcdefgh", "ümlaut", "x" * 13]
 
@@ -69,3 +70,22 @@ def test_truncated_scan_raises_cdr_error():
 def test_frame_with_nul_is_refused():
     with pytest.raises(CdrError, match="NUL"):
         PointStampedPacker("a\x00b")
+
+
+class _Logger:
+    def __init__(self):
+        self.lines = []
+
+    def error(self, text, throttle_duration_sec):
+        self.lines.append((text, throttle_duration_sec))
+
+
+def test_a_node_drops_malformed_bytes_with_one_throttled_line():
+    logger = _Logger()
+    assert unpack_or_log(unpack_point_stamped, bytes(12), logger, "stage command") is None
+    [(text, throttle_s)] = logger.lines
+    assert text.startswith("dropping a malformed stage command: ") and throttle_s == 1.0
+    good = PointStampedPacker("stage").pack(1, 2, 0.5, 0.0, -0.5)
+    assert unpack_or_log(unpack_point_stamped, good, logger, "stage command") == \
+        (1, 2, "stage", 0.5, 0.0, -0.5)
+    assert len(logger.lines) == 1

@@ -62,7 +62,7 @@ async def watch(port: int, deadline_s: float) -> dict:
             if time.monotonic() > end:
                 raise
             await asyncio.sleep(0.2)
-    seen: dict = {"channels": {}, "times": {}, "payloads": {}, "server": None}
+    seen: dict = {"channels": {}, "times": {}, "payloads": {}, "server": None, "errors": []}
     async with ws:
         subscribed: dict[int, str] = {}
         window_end: dict[str, float] = {}
@@ -79,6 +79,8 @@ async def watch(port: int, deadline_s: float) -> dict:
                 op = json.loads(frame)
                 if op["op"] == "serverInfo":
                     seen["server"] = op
+                elif op["op"] == "status" and op.get("level") == 2:    # e.g. unknown channel
+                    seen["errors"].append(op["message"])
                 elif op["op"] == "advertise":
                     for ch in op["channels"]:
                         seen["channels"][ch["topic"]] = ch
@@ -98,7 +100,6 @@ async def watch(port: int, deadline_s: float) -> dict:
     return seen
 
 
-@pytest.mark.alone    # beside a second worker's tests the nice-10 viewers and bridge starved
 def test_live_view_over_foxglove_in_the_graph_and_in_the_bag(graph, tmp_path):
     from rclpy.serialization import deserialize_message
     from visualization_msgs.msg import MarkerArray
@@ -109,9 +110,7 @@ def test_live_view_over_foxglove_in_the_graph_and_in_the_bag(graph, tmp_path):
                                      for n in ("tracker_viewer", "sim_viewer")}))
     log = open(tmp_path / "graph.log", "w")
     # The loop in one process (`single`) takes one core in lockstep and leaves the other to
-    # the viewers, the bridge and the recorder (nice 10, off the loop). With a lockstep loop
-    # of four processes on both cores they ran mostly after the episode, in the graph's
-    # last half second, and the bridge once forwarded no tracker markers at all.
+    # the viewers, the bridge and the recorder (nice 10, off the loop).
     proc = subprocess.Popen([str(GRAPH), "--duration-s", "8", "--layout", "single",
                              "--viewer", "--foxglove",
                              str(port), "--record", str(bag), "--plot", str(png),
@@ -132,6 +131,9 @@ def test_live_view_over_foxglove_in_the_graph_and_in_the_bag(graph, tmp_path):
     out = (tmp_path / "graph.log").read_text()
     assert proc.returncode == 0, out[-3000:]
     assert seen["server"] is not None
+    # one subscription each, as Foxglove's panels make it: the bridge starts its server once
+    # its channels exist, so none is refused (bench/bench_foxglove_connect.py)
+    assert seen["errors"] == [], seen["errors"]
     for topic in MARKER_TOPICS:
         ch = seen["channels"][topic]
         assert (ch["encoding"], ch["schemaEncoding"]) == ("cdr", "ros2msg")

@@ -12,6 +12,13 @@ selects what is served; ``max_rate_hz`` drops messages of a topic that come soon
 1/max_rate_hz after the last one sent (0: every message). It reads best effort (transient
 local where every publisher is), so it never holds a publisher back.
 
+The server starts listening once every topic in ``topics`` has its channel, or
+``serve_after_s`` after the bridge started if some have not appeared by then. A client that
+connects while the server adds channels can be told of a channel that its own connection
+does not know yet, and its subscription to it is refused ("unknown channel";
+bench/bench_foxglove_connect.py counts how often). Foxglove does not ask again, so that
+panel would stay empty.
+
     ros2 run dh_tracker_bag foxglove --ros-args -p port:=8765
 """
 
@@ -48,6 +55,8 @@ FOXGLOVE_PARAMS = (
           "(0: every message)", 0.0, 1e6),
     Param("discovery_period_s", 0.2, "how often new topics are looked for, s", 0.01, 60.0,
           read_only=True),
+    Param("serve_after_s", 5.0, "the server starts once every topic is served, or this long "
+          "after the bridge started, s", 0.0, 3600.0, read_only=True),
 )
 
 
@@ -60,16 +69,13 @@ class FoxgloveBridge(Node):
 
         self._fg = foxglove
         v = declare(self, FOXGLOVE_PARAMS)
-        self._wanted = parse_topic_list(v["topics"])
+        self._wanted = list(dict.fromkeys(parse_topic_list(v["topics"])))
         self._min_gap_ns = int(1e9 / v["max_rate_hz"]) if v["max_rate_hz"] > 0 else 0
         self._fg_context = foxglove.Context()
-        try:
-            self.server = foxglove.start_server(name="dh-tracker", host=v["host"],
-                                                port=int(v["port"]), context=self._fg_context)
-        except Exception as error:   # the SDK raises its own error for a port in use
-            raise ConfigError(f"foxglove: cannot serve on {v['host']}:{v['port']}: "
-                              f"{error}") from None
-        self.port = self.server.port
+        self._host, self._port = v["host"], int(v["port"])
+        self.server: Any = None
+        self.port: int | None = None
+        self._serve_at = time.monotonic() + v["serve_after_s"]
         self._store = make_typestore()
         self._subs: dict[str, Any] = {}
         self._channels: dict[str, Any] = {}
@@ -77,8 +83,6 @@ class FoxgloveBridge(Node):
         self.forwarded = 0
         self.create_timer(v["discovery_period_s"], self._discover)
         self._discover()
-        self.get_logger().info(f"Foxglove WebSocket server on ws://{v['host']}:{self.port} "
-                               f"serving {', '.join(self._wanted)}")
 
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
@@ -88,6 +92,23 @@ class FoxgloveBridge(Node):
             if len(types) != 1 or not pubs:
                 continue
             self._subscribe(topic, types[0], pubs)
+        if self.server is None and (len(self._subs) + len(self._skipped) == len(self._wanted)
+                                    or time.monotonic() >= self._serve_at):
+            self._serve()
+
+    def _serve(self) -> None:
+        try:
+            self.server = self._fg.start_server(name="dh-tracker", host=self._host,
+                                                port=self._port, context=self._fg_context)
+        except Exception as error:   # the SDK raises its own error for a port in use
+            raise ConfigError(f"foxglove: cannot serve on {self._host}:{self._port}: "
+                              f"{error}") from None
+        self.port = self.server.port
+        waiting = [t for t in self._wanted if t not in self._subs and t not in self._skipped]
+        self.get_logger().info(
+            f"Foxglove WebSocket server on ws://{self._host}:{self.port} serving "
+            f"{', '.join(self._subs) or 'nothing yet'}"
+            + (f"; not yet published: {', '.join(waiting)}" if waiting else ""))
 
     def _subscribe(self, topic: str, msgtype: str, pubs: list[Any]) -> None:
         try:
@@ -126,7 +147,8 @@ class FoxgloveBridge(Node):
         self.get_logger().info(f"serving {topic} ({msgtype})")
 
     def destroy_node(self) -> None:
-        self.server.stop()
+        if self.server is not None:
+            self.server.stop()
         for channel in self._channels.values():
             channel.close()
         super().destroy_node()

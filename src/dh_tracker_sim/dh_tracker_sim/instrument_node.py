@@ -58,7 +58,6 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from dh_tracker_common import topics
 from dh_tracker_common.conversions import ns_to_stamp
 from dh_tracker_common.core.cdr import (
-    CdrError,
     PhotonScanPacker,
     PointStampedPacker,
     unpack_point_stamped,
@@ -72,6 +71,7 @@ from dh_tracker_common.params import (
     run_node,
     validate_changes,
 )
+from dh_tracker_common.unpack import unpack_or_log
 from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult, LoopTiming, PhotonScan
 from dh_tracker_msgs.srv import EndEpisode
 
@@ -515,11 +515,8 @@ class Instrument(Node):
                                f"({self._k / self._n_scans:.0%}), {speed:.2f}x real time")
 
     def _on_state(self, data: bytes) -> None:
-        try:
-            msg = unpack_point_stamped(data)
-        except CdrError as error:
-            self.get_logger().error(f"dropping a malformed stage state: {error}",
-                                    throttle_duration_sec=1.0)
+        msg = unpack_or_log(unpack_point_stamped, data, self.get_logger(), "stage state")
+        if msg is None:
             return
         stamp_ns = msg.sec * 1_000_000_000 + msg.nanosec
         self._stage_nm = position = [msg.x * 1e9, msg.y * 1e9, msg.z * 1e9]

@@ -34,7 +34,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from dh_tracker_common import topics
-from dh_tracker_common.core.cdr import CdrError, PointStampedPacker, unpack_point_stamped
+from dh_tracker_common.core.cdr import PointStampedPacker, unpack_point_stamped
 from dh_tracker_common.params import (
     CallbackTiming,
     Param,
@@ -43,6 +43,7 @@ from dh_tracker_common.params import (
     run_node,
     validate_changes,
 )
+from dh_tracker_common.unpack import unpack_or_log
 
 from .core.config import StageConfig
 from .core.physics import stage_step_nm
@@ -157,11 +158,8 @@ class Stage(Node):
         self.states_published += 1
 
     def _on_command(self, data: bytes) -> None:
-        try:
-            msg = unpack_point_stamped(data)
-        except CdrError as error:
-            self.get_logger().error(f"dropping a malformed stage command: {error}",
-                                    throttle_duration_sec=1.0)
+        msg = unpack_or_log(unpack_point_stamped, data, self.get_logger(), "stage command")
+        if msg is None:
             return
         target = [msg.x * 1e9, msg.y * 1e9, msg.z * 1e9]
         if not all(map(math.isfinite, target)):

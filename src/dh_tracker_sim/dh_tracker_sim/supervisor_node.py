@@ -37,12 +37,7 @@ from geometry_msgs.msg import PointStamped
 from rclpy.node import Node
 
 from dh_tracker_common import topics
-from dh_tracker_common.core.cdr import (
-    CdrError,
-    PhotonScanView,
-    unpack_photon_scan,
-    unpack_point_stamped,
-)
+from dh_tracker_common.core.cdr import unpack_photon_scan, unpack_point_stamped
 from dh_tracker_common.core.validation import check_range
 from dh_tracker_common.params import (
     CallbackTiming,
@@ -52,6 +47,7 @@ from dh_tracker_common.params import (
     run_node,
     validate_changes,
 )
+from dh_tracker_common.unpack import unpack_or_log
 from dh_tracker_common.view import Tap
 from dh_tracker_msgs.msg import EpisodeEvent, EpisodeResult, LoopTiming, PhotonScan
 from dh_tracker_msgs.srv import EndEpisode
@@ -248,26 +244,15 @@ class Supervisor(Node):
             self._on_scan(data)
 
     def _on_truth(self, data: bytes) -> None:
-        try:
-            msg = unpack_point_stamped(data)
-        except CdrError as error:
-            self.get_logger().error(f"ignoring a malformed ground truth: {error}",
-                                    throttle_duration_sec=1.0)
+        msg = unpack_or_log(unpack_point_stamped, data, self.get_logger(), "ground truth")
+        if msg is None:
             return
         key = msg.sec * 1_000_000_000 + msg.nanosec
         self._truth[key] = (msg.x * 1e9, msg.y * 1e9, msg.z * 1e9)
         self._match(key)
 
-    def _unpack(self, data: bytes) -> PhotonScanView | None:
-        try:
-            return unpack_photon_scan(data)
-        except CdrError as error:
-            self.get_logger().error(f"ignoring a malformed photon scan: {error}",
-                                    throttle_duration_sec=1.0)
-            return None
-
     def _on_scan(self, data: bytes) -> None:
-        msg = self._unpack(data)
+        msg = unpack_or_log(unpack_photon_scan, data, self.get_logger(), "photon scan")
         if msg is None:
             return
         key = msg.sec * 1_000_000_000 + msg.nanosec
