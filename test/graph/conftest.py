@@ -50,6 +50,7 @@ EXECUTABLES = {
     "tracker": INSTALL / "dh_tracker_control/lib/dh_tracker_control/tracker",
     "supervisor": INSTALL / "dh_tracker_sim/lib/dh_tracker_sim/supervisor",
     "sim_viewer": INSTALL / "dh_tracker_sim/lib/dh_tracker_sim/sim_viewer",
+    "foxglove": INSTALL / "dh_tracker_bag/lib/dh_tracker_bag/foxglove",
 }
 
 

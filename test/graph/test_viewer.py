@@ -162,6 +162,44 @@ def test_live_view_over_foxglove_in_the_graph_and_in_the_bag(graph, tmp_path):
     assert png.stat().st_size > 50_000 and f"wrote {png}" in out
 
 
+def _listening(port: int) -> bool:
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+async def _advertised(port: int, timeout_s: float = 10.0) -> set[str]:
+    """The topics advertised to a client that has just connected."""
+    topics_seen: set[str] = set()
+    async with await websockets.connect(f"ws://127.0.0.1:{port}",
+                                        subprotocols=["foxglove.sdk.v1"]) as ws:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end and not topics_seen:
+            frame = await asyncio.wait_for(ws.recv(), timeout_s)
+            if isinstance(frame, str) and json.loads(frame)["op"] == "advertise":
+                topics_seen = {ch["topic"] for ch in json.loads(frame)["channels"]}
+    return topics_seen
+
+
+def test_the_foxglove_server_listens_once_every_topic_has_its_channel(graph):
+    """A client that connects while foxglove-sdk adds channels can have its subscription
+    refused (bench/bench_foxglove_connect.py): the bridge starts its server only once
+    every served topic has a channel (or serve_after_s later)."""
+    from std_msgs.msg import String
+
+    port, first, second = free_port(), "/dh_test_fg_first", "/dh_test_fg_second"
+    graph.node.create_publisher(String, first, 10)
+    bridge = graph.start("foxglove", port=port, topics=f"{first},{second}",
+                         serve_after_s=600.0, discovery_period_s=0.05)
+    graph.wait_for(lambda: f"serving {first}" in graph.log("foxglove"), 60,
+                   f"the bridge's channel for {first}")
+    time.sleep(0.3)                       # a few discovery rounds more: still one of two
+    assert not _listening(port), "the server listens before every channel exists"
+    graph.node.create_publisher(String, second, 10)
+    graph.wait_for(lambda: _listening(port), 60, "the server, once both channels exist")
+    assert asyncio.run(_advertised(port)) == {first, second}
+    assert bridge.poll() is None, graph.log("foxglove")[-2000:]
+
+
 def test_the_sim_viewer_from_the_seed_shows_the_ground_truth(graph):
     """truth_from_seed (real time's setting, here in a lockstep graph, which publishes the
     ground truth to compare with): the sim_viewer's particle, regenerated from the
