@@ -201,8 +201,9 @@ class Instrument(Node):
         # lost the older of two states that came together.
         state_qos = copy.copy(topics.STATE_QOS)
         state_qos.depth = STATE_READER_DEPTH
-        self.create_subscription(PointStamped, topics.STAGE_STATE,
-                                 timing.wrap("on_state", self._on_state), state_qos, raw=True)
+        self._state_sub = self.create_subscription(
+            PointStamped, topics.STAGE_STATE, timing.wrap("on_state", self._on_state),
+            state_qos, raw=True)
         self.create_service(EndEpisode, topics.END_EPISODE_SERVICE, self._on_end_request)
         # (episode, seed) of the results published so far: the process exits once the last
         # episode's result is out, so a launch that ends with this process has the result
@@ -600,17 +601,23 @@ class Instrument(Node):
             self._publish_scan()
 
     def _graph_ready(self) -> bool:
+        """The readers and the stage to wait for are there: counted as this node's own
+        writers (and its stage/state reader) have matched them, not as the ROS graph lists
+        them. The graph lists a subscription a few ms to a second before its DDS reader has
+        matched; a volatile reader matched later misses the first samples (a viewer that
+        missed scan 0's loop/timing batch had no particle; a recorder lacked the first
+        scans)."""
         if not self._values["wait_for_graph"]:
             return True
         wanted = int(self._values["min_scan_subscribers"])
-        return (self.count_subscribers(topics.PHOTON_SCAN) >= wanted
-                and self.count_subscribers(topics.LOOP_TIMING)
+        return (self._scan_pub.get_subscription_count() >= wanted
+                and self._loop_timing_pub.get_subscription_count()
                 >= int(self._values["min_timing_subscribers"])
                 # lockstep: the supervisor pairs scans with the ground truth; in real time
                 # it may regenerate the truth from the seed (truth_from_seed)
                 and (not self._lockstep
-                     or self.count_subscribers(topics.GROUND_TRUTH) >= min(wanted, 1))
-                and self.count_publishers(topics.STAGE_STATE) > 0)
+                     or self._truth_pub.get_subscription_count() >= min(wanted, 1))
+                and self._state_sub.get_publisher_count() > 0)
 
     def _realtime_tick(self) -> None:
         """Start the first episode once the graph is there; lock each episode on."""
