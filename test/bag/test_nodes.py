@@ -149,6 +149,10 @@ def test_replayed_scans_reproduce_the_recorded_commands(graph_harness, tmp_path)
     assert got == want                                # exactly: same floats, same order
 
 
+# Wall-clock timing, so with the real-time tests, with no second worker beside it: there a
+# graph test's processes once took the player's CPU for ~55 ms after its first message
+# (messages 1-11 then left together), beyond the 20 ms this test allows.
+@pytest.mark.realtime
 def test_player_timing_rate_offset_and_remap(graph_harness, tmp_path, store):
     g = graph_harness
     from bag_helpers import point_stamped
