@@ -175,8 +175,9 @@ async def _advertised(port: int, timeout_s: float = 10.0) -> set[str]:
         end = time.monotonic() + timeout_s
         while time.monotonic() < end and not topics_seen:
             frame = await asyncio.wait_for(ws.recv(), timeout_s)
-            if isinstance(frame, str) and json.loads(frame)["op"] == "advertise":
-                topics_seen = {ch["topic"] for ch in json.loads(frame)["channels"]}
+            op = json.loads(frame) if isinstance(frame, str) else {}
+            if op.get("op") == "advertise":
+                topics_seen = {ch["topic"] for ch in op["channels"]}
     return topics_seen
 
 

@@ -92,11 +92,13 @@ class FoxgloveBridge(Node):
             if len(types) != 1 or not pubs:
                 continue
             self._subscribe(topic, types[0], pubs)
-        if self.server is None and (len(self._subs) + len(self._skipped) == len(self._wanted)
-                                    or time.monotonic() >= self._serve_at):
-            self._serve()
+        if self.server is None:
+            waiting = [t for t in self._wanted if t not in self._subs and t not in self._skipped]
+            if not waiting or time.monotonic() >= self._serve_at:
+                self._serve(waiting)
 
-    def _serve(self) -> None:
+    def _serve(self, waiting: list[str]) -> None:
+        """Start the WebSocket server; ``waiting``: the topics not served yet."""
         try:
             self.server = self._fg.start_server(name="dh-tracker", host=self._host,
                                                 port=self._port, context=self._fg_context)
@@ -104,7 +106,6 @@ class FoxgloveBridge(Node):
             raise ConfigError(f"foxglove: cannot serve on {self._host}:{self._port}: "
                               f"{error}") from None
         self.port = self.server.port
-        waiting = [t for t in self._wanted if t not in self._subs and t not in self._skipped]
         self.get_logger().info(
             f"Foxglove WebSocket server on ws://{self._host}:{self.port} serving "
             f"{', '.join(self._subs) or 'nothing yet'}"
