@@ -28,7 +28,7 @@ import subprocess
 import sys
 import time
 
-from benchlib import load, out_path, parser
+from benchlib import add_process_options, child_env, load, out_path, parser
 
 TOPIC = "dh_bench_late_joiner"
 PERIOD_S = 0.0005
@@ -113,10 +113,7 @@ def main() -> None:
                    help="publishing time before the reader joins, s")
     p.add_argument("--after-s", type=float, default=3.0,
                    help="publishing time after the reader joins, s")
-    p.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "94")),
-                   help="ROS_DOMAIN_ID")
-    p.add_argument("--role", choices=("main", "reader", "writer"), default="main",
-                   help="internal: the role of this process")
+    add_process_options(p, ("reader", "writer"), default_domain=94)
     args = p.parse_args()
     try:
         depths = [int(d) for d in args.depths.split(",")]
@@ -130,8 +127,7 @@ def main() -> None:
         print("stats " + json.dumps(writer(depths[0], args.before_s, args.after_s)),
               flush=True)
         return
-    env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain),
-               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+    env = child_env(args.domain)
     out = out_path(args, "late_joiner")
     results = {"trials": [], "period_s": PERIOD_S, "before_s": args.before_s,
                "after_s": args.after_s, "load_before": load()}

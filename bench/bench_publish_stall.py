@@ -35,7 +35,7 @@ import subprocess
 import sys
 import time
 
-from benchlib import load, out_path, parser
+from benchlib import add_process_options, child_env, load, out_path, parser
 
 TOPIC = "dh_bench_publish_stall"
 
@@ -124,10 +124,7 @@ def main() -> None:
                    help="a publish call longer than this is a stall, ms")
     p.add_argument("--profile", default=None,
                    help="a Fast DDS XML profile to use instead of the project's loopback one")
-    p.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "93")),
-                   help="ROS_DOMAIN_ID")
-    p.add_argument("--role", choices=("main", "subscriber", "publisher"), default="main",
-                   help="internal: the role of this process")
+    add_process_options(p, ("subscriber", "publisher"), default_domain=93)
     args = p.parse_args()
     if args.role == "subscriber":
         subscriber(args.seconds)
@@ -136,8 +133,7 @@ def main() -> None:
         print("stalls " + json.dumps(publisher(args.seconds, args.stall_ms / 1e3)),
               flush=True)
         return
-    env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain),
-               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+    env = child_env(args.domain)
     if args.profile:
         if not os.path.isfile(args.profile):
             raise SystemExit(f"--profile {args.profile}: no such file")

@@ -1,6 +1,7 @@
 """What the benchmarks share: the source tree on sys.path, the machine's load and per-thread
 floor, a process's CPU time, busy processes to run beside a measurement, a bag counted
-against its publishers, the paper's optimum Theta, and where results go."""
+against its publishers, the paper's optimum Theta, where results go, and the options and
+environment of a bench that runs itself in several processes."""
 
 from __future__ import annotations
 
@@ -131,3 +132,22 @@ def out_path(args: argparse.Namespace, name: str) -> Path:
     path = args.out if args.out is not None else default_out(name)
     path.parent.mkdir(parents=True, exist_ok=True)
     return path
+
+
+def add_process_options(p: argparse.ArgumentParser, roles: tuple[str, ...],
+                        default_domain: int) -> None:
+    """``--domain`` (the ROS domain the bench's processes share; a default of its own per
+    bench, so that two benches never meet) and ``--role`` (which part this process plays:
+    ``main``, which starts the others as this script with ``--role``, or one of ``roles``)."""
+    p.add_argument("--domain", type=int,
+                   default=int(os.environ.get("ROS_DOMAIN_ID", str(default_domain))),
+                   help="ROS_DOMAIN_ID")
+    p.add_argument("--role", choices=("main", *roles), default="main",
+                   help="internal: the role of this process")
+
+
+def child_env(domain: int) -> dict[str, str]:
+    """The environment of a bench's own processes: its domain, discovery on this machine
+    only, unbuffered output (the parent reads their result lines)."""
+    return dict(os.environ, ROS_DOMAIN_ID=str(domain),
+                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
