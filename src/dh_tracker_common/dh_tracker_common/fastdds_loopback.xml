@@ -22,14 +22,12 @@
       <transport_descriptor>
         <transport_id>dh_tracker_shm</transport_id>
         <type>SHM</type>
-        <!-- Opening another participant's port checks its listeners and, when one is idle
-             since the last watchdog check, sleeps healthy_check_timeout_ms / 3 before
-             checking again, holding the participant's send lock: with the default 1000 ms
-             every publish of the participant waited 333 ms (a real-time tracker lost the
-             particle; bench/bench_publish_stall.py reproduces it). 150 ms bounds that wait
-             at 50 ms; a listener that cannot run for ~150 ms is then taken for dead and its
-             port re-created (Fast DDS's listener regenerates it). -->
-        <healthy_check_timeout_ms>150</healthy_check_timeout_ms>
+        <!-- healthy_check_timeout_ms stays at Fast DDS's 1000 ms. A listener that has not
+             run for that long is taken for dead and its port re-created; a reader process
+             stopped for 600 ms at a time (bench/bench_slow_reader.py) then at times never
+             received again: 2 of 14 trials at 150 ms, 0 of 11 at 1000 ms. The cost: a
+             participant opening a port whose listener is idle may wait 1000 / 3 ms in its
+             first publish to it (bench/bench_publish_stall.py, docs/performance.md). -->
         <!-- Each reader's port queues 8192 samples (default 512) before a writer drops
              into it: at a real-time recording's ~6,000 messages a second the recorder
              may then fall ~1.4 s behind (not 0.09 s) before writers drop samples and have
@@ -38,6 +36,18 @@
              within 2 s with 512, after 6-19 s with 8192 (docs/performance.md,
              "Recording a real-time run"). -->
         <port_queue_capacity>8192</port_queue_capacity>
+        <!-- A port's queue holds descriptors of buffers in the writer's segment, so a reader
+             can fall behind only as far as that segment holds: with Fast DDS's default
+             512 KiB (~3,000 of the loop's messages, 0.25 s at 2 kHz) a writer that needs a
+             buffer invalidates the oldest one still queued for a slow reader, which must
+             then be repaired, and the repairs take buffers too (Fast DDS's warning "Buffer
+             is being invalidated, segment_size may be insufficient"). The live view's graph
+             (lockstep, recorder, viewers, bridge) beside three busy processes had 275-8,615
+             of them in 3 of 7 runs at 512 KiB, and 0 of 10 at 4 MiB but one, right after a
+             starved listener's port was re-created (docs/performance.md). 4 MiB holds a
+             full queue of the loop's messages (~200 bytes each with their headers). Each
+             process maps (and zeroes) its segment once. -->
+        <segment_size>4194304</segment_size>
       </transport_descriptor>
       <transport_descriptor>
         <transport_id>dh_tracker_udp_loopback</transport_id>
