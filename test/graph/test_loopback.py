@@ -16,6 +16,7 @@ import select
 import socket
 import struct
 import subprocess
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -181,3 +182,38 @@ def test_a_reader_started_before_the_graph_matches_its_writers_promptly(graph):
         rclpy.shutdown(context=older)
     # 0.5 s period + the announcement's trip and the graph cache's update (~10 ms here)
     assert max(delays) < 1.5, delays
+
+
+#: what a participant started with the profile maps of its own shared-memory segment
+_SEGMENT_PROBE = """
+import re, rclpy
+from dh_tracker_common.dds import use_loopback_profile
+use_loopback_profile()
+rclpy.init()
+node = rclpy.create_node("segment_probe")
+sizes = []
+for line in open("/proc/self/maps"):
+    m = re.match(r"([0-9a-f]+)-([0-9a-f]+) .* /dev/shm/fastrtps_([0-9a-f]{16})$", line.strip())
+    if m:
+        sizes.append(int(m.group(2), 16) - int(m.group(1), 16))
+print(max(sizes, default=0))
+"""
+
+
+def test_a_participant_s_segment_holds_a_full_port_queue():
+    """A port's queue holds descriptors of buffers in the writer's own segment: a reader
+    can fall behind by a full queue (``port_queue_capacity``) only if the segment holds
+    that many of the loop's messages (~200 bytes each with their headers); Fast DDS's
+    default 512 KiB holds ~3,000 (docs/performance.md, "A reader that gets no CPU"). The
+    segment the participant maps is read from /proc, so the profile must also be in
+    effect."""
+    import xml.etree.ElementTree as ET
+
+    ns = {"d": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    shm = next(t for t in ET.parse(PROFILE).getroot().iterfind(".//d:transport_descriptor", ns)
+               if t.findtext("d:type", namespaces=ns) == "SHM")
+    queue = int(shm.findtext("d:port_queue_capacity", namespaces=ns))
+    out = subprocess.run([sys.executable, "-c", _SEGMENT_PROBE], capture_output=True,
+                         text=True, timeout=60, check=True)
+    mapped = int(out.stdout.split()[-1])
+    assert mapped >= queue * 200, (mapped, queue)
