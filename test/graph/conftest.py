@@ -67,6 +67,7 @@ class Graph:
         rclpy.init(context=self.context, domain_id=self.domain)
         self.node = rclpy.create_node("graph_test", context=self.context)
         self.messages: dict[str, list] = defaultdict(list)
+        self.listeners: dict[str, object] = {}
         self.lock = threading.Lock()
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -84,7 +85,15 @@ class Graph:
         def store(msg):
             with self.lock:
                 self.messages[topic].append(msg)
-        self.node.create_subscription(msg_type, topic, store, qos)
+        self.listeners[topic] = self.node.create_subscription(msg_type, topic, store, qos)
+
+    def answering(self, pub, topic: str) -> bool:
+        """Whether a node that answers ``pub``'s messages on ``topic`` can be sent them: its
+        reader has matched ``pub`` and the listener of ``topic`` has matched its writer.
+        A volatile writer's messages before its reader matched are never delivered, and a
+        node's writer can match after its reader did."""
+        return pub.get_subscription_count() > 0 and \
+            self.listeners[topic].get_publisher_count() > 0
 
     def received(self, topic: str) -> list:
         with self.lock:

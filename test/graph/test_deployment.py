@@ -53,7 +53,7 @@ def test_the_wrapper_refuses_the_simulator(graph):
 def test_tracker_runs_without_the_simulator(graph):
     env = deployment_env(graph.env)
     assert not any(pkg in env["PYTHONPATH"] for pkg in OUTSIDE)
-    log_path = graph.tmp / "tracker_deployment.log"
+    log_path = graph.tmp / "tracker.log"           # where graph.wait_for reads its log
     with open(log_path, "w") as log:
         proc = subprocess.Popen(
             [sys.executable, str(WRAPPER), str(EXECUTABLES["tracker"]), "--ros-args",
@@ -62,8 +62,8 @@ def test_tracker_runs_without_the_simulator(graph):
     graph.procs["tracker"] = proc
     graph.listen(PointStamped, topics.STAGE_COMMAND, topics.LOOP_QOS)
     pub = graph.node.create_publisher(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
-    graph.wait_for(lambda: pub.get_subscription_count() > 0 or proc.poll() is not None, 30,
-                   "the tracker to subscribe")
+    graph.wait_for(lambda: graph.answering(pub, topics.STAGE_COMMAND) or proc.poll() is not None,
+                   30, "the tracker to subscribe and its commands to match")
     assert proc.poll() is None, log_path.read_text()
     rng = np.random.default_rng(11)
     scans = [scan_msg(i, rng.poisson(4.0, 15).tolist(), centre_m=(2e-7 * i, 1e-7, -1e-7))

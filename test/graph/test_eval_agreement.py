@@ -117,7 +117,10 @@ def episode_results(tmp_path_factory):
     return results, expected
 
 
-@pytest.mark.xdist_group("agreement")        # one worker runs every case of the shared runs
+# the tests whose fixtures run several graphs at once (these, and test_graph.py's) share one
+# group: one worker runs them one after another (side by side, two such fixtures slowed
+# lockstep to 0.07x real time)
+@pytest.mark.xdist_group("several_graphs")
 @pytest.mark.parametrize("estimator", ["halves", "ml"])
 @pytest.mark.parametrize("d", [1.0, 5.0, 10.0])
 def test_graph_tracking_times_equal_the_batch_evaluator(episode_results, estimator, d):
@@ -129,7 +132,7 @@ def test_graph_tracking_times_equal_the_batch_evaluator(episode_results, estimat
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
 
 
-@pytest.mark.xdist_group("agreement")
+@pytest.mark.xdist_group("several_graphs")
 def test_the_cases_hold_lost_and_full_episodes(episode_results):
     """The comparison above covers episodes ended by a loss (a stage answer in flight at the
     boundary) and episodes tracked to the end, with either estimator."""

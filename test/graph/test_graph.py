@@ -109,7 +109,9 @@ def layout_runs(tmp_path_factory):
         layout: dict(seed=5, duration_s=0.5, layout=layout) for layout in LAYOUT_RUNS})
 
 
-@pytest.mark.xdist_group("lockstep_run")      # one worker runs the tests of the shared run
+# the tests whose fixtures run several graphs at once share one group: one worker runs
+# them one after another (side by side, two of them slowed lockstep to 0.07x real time)
+@pytest.mark.xdist_group("several_graphs")
 def test_lockstep_graph_tracks_and_equals_the_reference_runner(lockstep_run):
     result, index, counts, centres = lockstep_run
     assert not result.lost and result.tracking_time == pytest.approx(DURATION_S)
@@ -121,7 +123,7 @@ def test_lockstep_graph_tracks_and_equals_the_reference_runner(lockstep_run):
     assert result.error_xy * 1e9 == pytest.approx(ref.metrics.error_xy_nm[0], rel=1e-9)
     assert result.mean_counts_per_scan == pytest.approx(ref.metrics.mean_counts_per_scan[0])
 
-@pytest.mark.xdist_group("layout_runs")       # one worker runs the tests of the shared runs
+@pytest.mark.xdist_group("several_graphs")    # as above
 @pytest.mark.parametrize("layout", LAYOUT_RUNS)
 def test_every_layout_runs_the_same_lockstep_episode(layout_runs, layout):
     """Nodes sharing a process (a container) still exchange every message over their topics:
@@ -140,7 +142,7 @@ def test_container_refuses_unknown_nodes(graph):
     assert "camera" in graph.log("instrument+camera")
 
 
-@pytest.mark.xdist_group("lockstep_run")
+@pytest.mark.xdist_group("several_graphs")
 def test_same_seed_same_episode_in_two_graph_runs(lockstep_runs):
     """A second graph (new processes, another domain) runs seed 3 again: the same scans."""
     _, index_a, counts_a, centres_a = lockstep_runs["first"]
@@ -154,7 +156,8 @@ def test_tracker_answers_scripted_scans_and_drops_malformed_ones(graph):
     graph.listen(PointStamped, topics.STAGE_COMMAND, topics.LOOP_QOS)
     graph.start("tracker")
     pub = graph.node.create_publisher(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
-    graph.wait_for(lambda: pub.get_subscription_count() > 0, 20, "the tracker to subscribe")
+    graph.wait_for(lambda: graph.answering(pub, topics.STAGE_COMMAND), 20,
+                   "the tracker to subscribe and its commands to match")
     rng = np.random.default_rng(5)
     good = [scan_msg(i, rng.poisson(3.0, 15).tolist(), centre_m=(1e-7 * i, -2e-7, 3e-7))
             for i in range(5)]
