@@ -28,6 +28,7 @@ from dh_tracker_msgs.msg import PhotonScan
 websockets = pytest.importorskip("websockets")
 
 GRAPH = INSTALL / "dh_tracker_bringup/lib/dh_tracker_bringup/graph"
+DURATION_S = 8
 RATE_HZ = 20.0
 WINDOW_S = 3.0
 #: allowed delivery lag of a message (viewer -> bridge -> client, nice-10 processes on a
@@ -111,7 +112,7 @@ def test_live_view_over_foxglove_in_the_graph_and_in_the_bag(graph, tmp_path):
     log = open(tmp_path / "graph.log", "w")
     # The loop in one process (`single`) takes one core in lockstep and leaves the other to
     # the viewers, the bridge and the recorder (nice 10, off the loop).
-    proc = subprocess.Popen([str(GRAPH), "--duration-s", "8", "--layout", "single",
+    proc = subprocess.Popen([str(GRAPH), "--duration-s", str(DURATION_S), "--layout", "single",
                              "--viewer", "--foxglove",
                              str(port), "--record", str(bag), "--plot", str(png),
                              "--params-file", str(rates), "--timeout-s", "150"],
@@ -159,6 +160,11 @@ def test_live_view_over_foxglove_in_the_graph_and_in_the_bag(graph, tmp_path):
         duration_s = reader.duration_ns * 1e-9
     for topic in MARKER_TOPICS + ("/viewer/error", "/viewer/lobe_counts"):
         assert 0 < counts[topic] <= RATE_HZ * duration_s + 2, (topic, counts[topic])
+    # the lockstep instrument waits for the recorder's reader: the loop is in the bag whole
+    # (a recorder whose shared-memory port had been re-created once stopped receiving
+    # 5,241 scans in, while the test went on passing)
+    scans = int(DURATION_S * 2000)
+    assert counts["/photon_scan"] == counts["/stage/command"] == scans, counts
     assert png.stat().st_size > 50_000 and f"wrote {png}" in out
 
 
