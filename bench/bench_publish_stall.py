@@ -34,6 +34,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 from benchlib import add_process_options, child_env, load, out_path, parser
 
@@ -133,13 +134,9 @@ def main() -> None:
         print("stalls " + json.dumps(publisher(args.seconds, args.stall_ms / 1e3)),
               flush=True)
         return
-    env = child_env(args.domain)
-    if args.profile:
-        if not os.path.isfile(args.profile):
-            raise SystemExit(f"--profile {args.profile}: no such file")
-        env.update(FASTRTPS_DEFAULT_PROFILES_FILE=os.path.abspath(args.profile),
-                   FASTDDS_DEFAULT_PROFILES_FILE=os.path.abspath(args.profile),
-                   ROS_AUTOMATIC_DISCOVERY_RANGE="SYSTEM_DEFAULT")
+    if args.profile and not os.path.isfile(args.profile):
+        raise SystemExit(f"--profile {args.profile}: no such file")
+    env = child_env(args.domain, Path(args.profile) if args.profile else None)
     out = out_path(args, "publish_stall")
     results = {"trials": [], "subscribers": args.subscribers, "seconds": args.seconds,
                "stall_ms": args.stall_ms,

@@ -6,10 +6,10 @@ profile and with one of its shared-memory settings changed.
         [--other healthy_check_timeout_ms=150] [--out FILE]
 
 Each trial runs one writer process (``--topics`` topics from one participant, as the
-loop's process publishes them, each a PointStamped of ~``--bytes`` at 2 kHz, reliable,
-volatile, the loop's depth) and one reader process (every topic, reliable, depth 20000,
-taken every 10 ms as the recorder takes them). Every ``--stop-every-s`` the reader's
-process is stopped (SIGSTOP) for ``--stop-ms``, as a process that gets no CPU on a busy
+loop's process publishes them, each a PointStamped of ~``--bytes`` at 2 kHz) and one reader
+process (every topic, taken every 10 ms as the recorder takes them), both with the loop's
+QoS (reliable, volatile, depth 20000). Every ``--stop-every-s`` the reader's process is
+stopped (SIGSTOP) for ``--stop-ms``, as a process that gets no CPU on a busy
 machine. Its shared-memory port queues what arrives meanwhile (up to the profile's
 ``port_queue_capacity``), and each queued descriptor holds a buffer of the writer's
 segment. The other variant is the project's profile with one setting of its
@@ -88,21 +88,18 @@ def reader(topics: int, seconds: float) -> dict:
     """Distinct messages received per topic, taken every TAKE_PERIOD_S."""
     import rclpy
     from geometry_msgs.msg import PointStamped
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     from dh_tracker_common.dds import use_loopback_profile
+    from dh_tracker_common.topics import LOOP_QOS
     from dh_tracker_common.view import Tap
 
     use_loopback_profile()
     rclpy.init()
     node = rclpy.create_node("slow_reader_reader")
     tap = Tap(node)
-    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000,
-                     reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.VOLATILE)
     names = _topics(topics)
     for t in names:
-        tap.subscribe(PointStamped, t, qos=qos)
+        tap.subscribe(PointStamped, t, qos=LOOP_QOS)
     seen: dict[str, set[int]] = {t: set() for t in names}
     end = time.monotonic() + seconds
     while time.monotonic() < end:
@@ -162,7 +159,7 @@ def other_profile(other: str) -> Path:
         new, n = re.subn(r"(<type>SHM</type>)", rf"\1<{key}>{value}</{key}>", text)
     if n != 1:
         raise SystemExit(f"{PROFILE}: expected one shared-memory transport, found {n}")
-    fd, path = tempfile.mkstemp(prefix="dh_bench_segment_", suffix=".xml")
+    fd, path = tempfile.mkstemp(prefix="dh_bench_profile_", suffix=".xml")
     with os.fdopen(fd, "w") as f:
         f.write(new)
     return Path(path)
@@ -191,10 +188,7 @@ def main() -> None:
               flush=True)
         return
     other = other_profile(args.other)
-    variants = {"project": child_env(args.domain), args.other: {
-        **child_env(args.domain), "FASTRTPS_DEFAULT_PROFILES_FILE": str(other),
-        "FASTDDS_DEFAULT_PROFILES_FILE": str(other),
-        "ROS_AUTOMATIC_DISCOVERY_RANGE": "SYSTEM_DEFAULT"}}
+    variants = {"project": child_env(args.domain), args.other: child_env(args.domain, other)}
     out = out_path(args, "slow_reader")
     results = {"args": {k: v for k, v in vars(args).items() if k not in ("out", "role")},
                "load_before": load(), "trials": []}

@@ -146,8 +146,15 @@ def add_process_options(p: argparse.ArgumentParser, roles: tuple[str, ...],
                    help="internal: the role of this process")
 
 
-def child_env(domain: int) -> dict[str, str]:
+def child_env(domain: int, profile: Path | None = None) -> dict[str, str]:
     """The environment of a bench's own processes: its domain, discovery on this machine
-    only, unbuffered output (the parent reads their result lines)."""
-    return dict(os.environ, ROS_DOMAIN_ID=str(domain),
-                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+    only, unbuffered output (the parent reads their result lines); with ``profile``, that
+    Fast DDS XML file instead of the project's loopback profile (the discovery range then
+    SYSTEM_DEFAULT, so that the rmw keeps the file's discovery settings)."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
+               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+    if profile is not None:
+        path = str(Path(profile).resolve())
+        env.update(FASTRTPS_DEFAULT_PROFILES_FILE=path, FASTDDS_DEFAULT_PROFILES_FILE=path,
+                   ROS_AUTOMATIC_DISCOVERY_RANGE="SYSTEM_DEFAULT")
+    return env

@@ -25,7 +25,7 @@
         <!-- healthy_check_timeout_ms stays at Fast DDS's 1000 ms. A listener that has not
              run for that long is taken for dead and its port re-created; a reader process
              stopped for 600 ms at a time (bench/bench_slow_reader.py) then at times never
-             received again: 2 of 14 trials at 150 ms, 0 of 11 at 1000 ms. The cost: a
+             received again: 2 of 17 trials at 150 ms, 0 of 11 at 1000 ms. The cost: a
              participant opening a port whose listener is idle may wait 1000 / 3 ms in its
              first publish to it (bench/bench_publish_stall.py, docs/performance.md). -->
         <!-- Each reader's port queues 8192 samples (default 512) before a writer drops
