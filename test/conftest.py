@@ -30,6 +30,10 @@ def _numba_cache_dir() -> Path:
 # test module imports numba, and inherited by the node processes the tests start.
 os.environ.setdefault("NUMBA_CACHE_DIR", str(_numba_cache_dir()))
 
+# One BLAS thread in every node process a test starts, as the graph command and the launch
+# file give theirs (graph_description.process_env)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 # Under pytest-xdist each worker (gw0, gw1, ...) has DH_TEST_DOMAIN_SPAN domains of its own
 # from DH_TEST_DOMAIN_BASE (test/graph/conftest.py: domain_ids); the last of them is the
 # worker's ROS_DOMAIN_ID, for what a test starts with the plain environment.

@@ -23,6 +23,7 @@ import pytest
 from dh_tracker_bringup import graph
 from dh_tracker_bringup.graph_description import (
     AUTO_LAYOUT,
+    BLAS_THREADS_VARIABLE,
     LAYOUTS,
     loop_delay_scans,
     params_files,
@@ -146,10 +147,18 @@ def test_launch_file_starts_what_the_graph_command_starts(launch_stubs, layout, 
 def test_launch_argument_sets_the_realtime_priority(launch_stubs):
     nodes = _launch({"clock_mode": "realtime", "realtime_priority": "30"})
     by_exe = {n.kwargs["executable"]: n.kwargs["additional_env"] for n in nodes}
-    assert by_exe["tracker"] == {"DH_TRACKER_REALTIME_PRIORITY": "30"}
-    assert by_exe["supervisor"] == {"DH_TRACKER_REALTIME_PRIORITY": "0"}
+    assert by_exe["tracker"]["DH_TRACKER_REALTIME_PRIORITY"] == "30"
+    assert by_exe["supervisor"]["DH_TRACKER_REALTIME_PRIORITY"] == "0"
     off = _launch({"clock_mode": "realtime", "realtime_priority": "0"})
     assert {n.kwargs["additional_env"]["DH_TRACKER_REALTIME_PRIORITY"] for n in off} == {"0"}
+
+
+def test_a_node_process_gets_one_blas_thread_unless_the_environment_sets_it(monkeypatch):
+    proc = processes("separate")[0]
+    monkeypatch.delenv(BLAS_THREADS_VARIABLE, raising=False)
+    assert process_env(proc, 0)[BLAS_THREADS_VARIABLE] == "1"
+    monkeypatch.setenv(BLAS_THREADS_VARIABLE, "4")
+    assert process_env(proc, 0)[BLAS_THREADS_VARIABLE] == "4"
 
 
 def test_launch_file_without_sim_hardware_and_with_a_params_file(launch_stubs, tmp_path):

@@ -55,7 +55,7 @@ def test_viewer_and_foxglove_start_off_the_loop(launch_stubs, mode):  # noqa: F8
     for proc in viewer_processes() + [ProcessSpec((FOXGLOVE,))]:
         node = by_exe[proc.executable]
         assert node.kwargs["prefix"] == "nice -n 10"
-        assert node.kwargs["additional_env"] == {"DH_TRACKER_REALTIME_PRIORITY": "0"}
+        assert node.kwargs["additional_env"]["DH_TRACKER_REALTIME_PRIORITY"] == "0"
         assert node.kwargs["additional_env"] == process_env(proc, 80)
         assert node.kwargs["parameters"] == files
         assert node.kwargs["name"] == proc.remap_node_name

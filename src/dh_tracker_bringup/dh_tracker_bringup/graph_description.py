@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 __all__ = [
     "AUTO_LAYOUT",
+    "BLAS_THREADS_VARIABLE",
     "CLOCK_MODES",
     "DEFAULT_LAYOUT",
     "DEFAULT_REALTIME_PRIORITY",
@@ -106,15 +107,25 @@ def realtime_priority(clock_mode: str, requested: str | int | None = None) -> in
 OFF_LOOP_PRIORITY = 0
 
 
+#: numpy's OpenBLAS starts a thread per core when numpy is imported and spins it for a while;
+#: no node does more linear algebra than a 3 x 3 inverse, so a node process gets one
+#: (unless the environment says otherwise): ~0.1 s less CPU at every process start
+#: (docs/performance.md), time a lockstep graph's other processes or a real-time loop get
+BLAS_THREADS_VARIABLE = "OPENBLAS_NUM_THREADS"
+
+
 def process_env(proc: ProcessSpec, priority: int) -> dict[str, str]:
     """Environment additions of a process: its SCHED_FIFO priority (read by
-    dh_tracker_common.realtime before rclpy.init). A loop process gets ``priority``; one
-    off the loop (the supervisor) runs with normal scheduling: every SCHED_FIFO process
-    counts against the kernel's real-time budget (sched_rt_runtime_us, 95 % of each
-    second), and with the supervisor too the graph's FIFO share reached it, so the kernel
-    throttled all of them for the rest of the second (50 ms stalls, docs/performance.md)."""
+    dh_tracker_common.realtime before rclpy.init) and one BLAS thread
+    (:data:`BLAS_THREADS_VARIABLE`, kept where the environment sets it). A loop process
+    gets ``priority``; one off the loop (the supervisor) runs with normal scheduling: every
+    SCHED_FIFO process counts against the kernel's real-time budget (sched_rt_runtime_us,
+    95 % of each second), and with the supervisor too the graph's FIFO share reached it, so
+    the kernel throttled all of them for the rest of the second (50 ms stalls,
+    docs/performance.md)."""
     return {"DH_TRACKER_REALTIME_PRIORITY": str(priority if proc.loop or priority <= 0
-                                                else OFF_LOOP_PRIORITY)}
+                                                else OFF_LOOP_PRIORITY),
+            BLAS_THREADS_VARIABLE: os.environ.get(BLAS_THREADS_VARIABLE, "1")}
 
 
 #: the optional bag recorder (``graph --record DIR``); not part of the launch file's graph
