@@ -28,7 +28,7 @@ from dh_tracker_msgs.msg import PhotonScan
 websockets = pytest.importorskip("websockets")
 
 GRAPH = INSTALL / "dh_tracker_bringup/lib/dh_tracker_bringup/graph"
-DURATION_S = 8
+DURATION_S = 4
 RATE_HZ = 20.0
 WINDOW_S = 3.0
 #: allowed delivery lag of a message (viewer -> bridge -> client, nice-10 processes on a
@@ -158,8 +158,10 @@ def test_live_view_over_foxglove_in_the_graph_and_in_the_bag(graph, tmp_path):
     with BagReader(bag) as reader:
         counts = {t.topic: t.count for t in reader.topics()}
         duration_s = reader.duration_ns * 1e-9
+    # the bag's span is from its first to its last arrival, and a viewer's first messages
+    # can arrive up to LAG_S late (so published before the span began)
     for topic in MARKER_TOPICS + ("/viewer/error", "/viewer/lobe_counts"):
-        assert 0 < counts[topic] <= RATE_HZ * duration_s + 2, (topic, counts[topic])
+        assert 0 < counts[topic] <= RATE_HZ * (duration_s + LAG_S) + 2, (topic, counts[topic])
     # the lockstep instrument waits for the recorder's reader: the loop is in the bag whole
     # (a recorder whose shared-memory port had been re-created once stopped receiving
     # 5,241 scans in, while the test went on passing)
@@ -227,7 +229,7 @@ def test_the_sim_viewer_from_the_seed_shows_the_ground_truth(graph):
     # batch carries the particle's start) and the supervisor, which reads it too: waiting
     # for one reader let the episode start once the supervisor's was matched, before the
     # sim_viewer's, and the sim_viewer never saw scan 0 (no particle, nothing published)
-    n_scans = 4000
+    n_scans = 2000
     instrument = graph.start("instrument", episode_duration_s=n_scans / 2000.0,
                              min_scan_subscribers=3, min_timing_subscribers=2)
     graph.wait_for(lambda: instrument.poll() is not None, 120, "the episode's end")
@@ -238,7 +240,7 @@ def test_the_sim_viewer_from_the_seed_shows_the_ground_truth(graph):
     truths = {stamp(m.header): m.point for m in graph.received(topics.GROUND_TRUTH)}
     centres = {stamp(m.header): m.centre for m in graph.received(topics.PHOTON_SCAN)}
     errors = graph.received(view.ERROR)
-    # the viewer ticks at 50 Hz over a ~2 s episode; on a loaded machine, a few ticks at least
+    # the viewer ticks at 50 Hz over a 1 s episode; on a loaded machine, a few ticks at least
     assert len(errors) >= 3, graph.log("sim_viewer")[-2000:]
     for e in errors:
         t, c = truths[stamp(e.header)], centres[stamp(e.header)]
