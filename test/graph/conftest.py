@@ -52,6 +52,7 @@ EXECUTABLES = {
     "sim_viewer": INSTALL / "dh_tracker_sim/lib/dh_tracker_sim/sim_viewer",
     "foxglove": INSTALL / "dh_tracker_bag/lib/dh_tracker_bag/foxglove",
 }
+CONTAINER = INSTALL / "dh_tracker_bringup/lib/dh_tracker_bringup/container"
 
 
 class Graph:
@@ -105,6 +106,22 @@ class Graph:
         log = open(self.tmp / f"{name}.log", "a")
         cmd = [str(EXECUTABLES[name]), "--ros-args", "-r", f"__node:={name}",
                "--params-file", str(GRAPH_YAML), "--params-file", str(overrides)]
+        proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT)
+        self.procs[name] = proc
+        return proc
+
+    def start_container(self, nodes, **params_by_node) -> subprocess.Popen:
+        """Start several nodes in one ``container`` process (a layout's shared process),
+        named ``"+".join(nodes)`` in :attr:`procs` and its log: what a test needs of a
+        graph where which process a node is in is not what it checks (three node
+        processes fewer than :meth:`start` for each, and the in-process hops are faster)."""
+        name = "+".join(nodes)
+        overrides = self.tmp / f"{name}_{len(self.procs)}.yaml"
+        overrides.write_text(yaml.safe_dump({node: {"ros__parameters": params}
+                                             for node, params in params_by_node.items()}))
+        cmd = [str(CONTAINER), *nodes, "--ros-args", "--params-file", str(GRAPH_YAML),
+               "--params-file", str(overrides)]
+        log = open(self.tmp / f"{name}.log", "a")
         proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT)
         self.procs[name] = proc
         return proc

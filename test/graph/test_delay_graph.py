@@ -31,11 +31,10 @@ def test_lockstep_loop_delay_through_the_nodes_equals_the_reference_runner(graph
     m, tracker, ref_args = DELAY_CASES[case]
     graph.listen(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
     graph.listen(EpisodeResult, topics.EPISODE_RESULT, topics.EVENTS_QOS)
-    graph.start("stage")
-    graph.start("tracker", loop_delay_scans=m, **tracker)
-    graph.start("supervisor")
-    graph.start("instrument", seed=5, episode_duration_s=0.5, min_scan_subscribers=3,
-                loop_delay_scans=m)
+    graph.start_container(("stage", "tracker", "supervisor", "instrument"),
+                          tracker=dict(loop_delay_scans=m, **tracker),
+                          instrument=dict(seed=5, episode_duration_s=0.5,
+                                          min_scan_subscribers=3, loop_delay_scans=m))
     graph.wait_for(lambda: graph.received(topics.EPISODE_RESULT), 60, "the episode result")
     graph.wait_for(lambda: len({m.scan_index for m in graph.received(topics.PHOTON_SCAN)})
                    >= 900, 20, "the photon scans")

@@ -20,12 +20,9 @@ stage answer still in flight when the next episode starts.
 
 from __future__ import annotations
 
-import subprocess
-
 import numpy as np
 import pytest
-import yaml
-from conftest import GRAPH_YAML, INSTALL, make_graph
+from conftest import make_graph
 
 from dh_tracker_common import topics
 from dh_tracker_control.core.tracker import ControllerConfig
@@ -75,14 +72,7 @@ CASES = [(estimator, d) for d in (1.0, 5.0, 10.0) for estimator in ("halves", "m
 def _start(graph, estimator: str, d: float) -> None:
     params, _ = _params(estimator, d, THETA[(estimator, d)])
     graph.listen(EpisodeResult, topics.EPISODE_RESULT, topics.EVENTS_QOS)
-    overrides = graph.tmp / "agreement.yaml"
-    overrides.write_text(yaml.safe_dump({n: {"ros__parameters": p} for n, p in params.items()}))
-    cmd = [str(INSTALL / "dh_tracker_bringup/lib/dh_tracker_bringup/container"),
-           "instrument", "stage", "tracker", "supervisor", "--ros-args",
-           "--params-file", str(GRAPH_YAML), "--params-file", str(overrides)]
-    log = open(graph.tmp / "single.log", "a")
-    graph.procs["single"] = subprocess.Popen(cmd, env=graph.env, stdout=log,
-                                             stderr=subprocess.STDOUT)
+    graph.start_container(("instrument", "stage", "tracker", "supervisor"), **params)
 
 
 def _evaluator_tracking_times(estimator: str, d: float) -> np.ndarray:

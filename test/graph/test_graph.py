@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import math
-import subprocess
 
 import numpy as np
 import pytest
-import yaml
-from conftest import GRAPH_YAML, INSTALL, make_graph, scan_msg
+from conftest import make_graph, scan_msg
 from geometry_msgs.msg import PointStamped
 
 from dh_tracker_bringup.graph_description import LAYOUTS
@@ -20,20 +18,6 @@ from dh_tracker_msgs.msg import EpisodeResult, PhotonScan
 from dh_tracker_tuning.core import EpisodeConfig, run_episodes
 
 DURATION_S = 1.0
-
-def start_container(graph, nodes, **params_by_node):
-    """Start several nodes in one ``container`` process (a layout's shared process)."""
-    name = "+".join(nodes)
-    overrides = graph.tmp / f"{name}_{len(graph.procs)}.yaml"
-    overrides.write_text(yaml.safe_dump({node: {"ros__parameters": params}
-                                         for node, params in params_by_node.items()}))
-    cmd = [str(INSTALL / "dh_tracker_bringup/lib/dh_tracker_bringup/container"), *nodes,
-           "--ros-args", "--params-file", str(GRAPH_YAML), "--params-file", str(overrides)]
-    log = open(graph.tmp / f"{name}.log", "a")
-    graph.procs[name] = subprocess.Popen(cmd, env=graph.env, stdout=log,
-                                         stderr=subprocess.STDOUT)
-    return graph.procs[name]
-
 
 def run_lockstep(graph, seed=0, duration_s=DURATION_S, layout="separate", **instrument):
     start_lockstep(graph, seed, duration_s, layout, **instrument)
@@ -53,7 +37,7 @@ def start_lockstep(graph, seed=0, duration_s=DURATION_S, layout="separate", **in
         if len(group) == 1:
             graph.start(group[0], **(instrument if group[0] == "instrument" else {}))
         else:
-            start_container(graph, group, instrument=instrument)
+            graph.start_container(group, instrument=instrument)
 
 
 def collect_lockstep(graph, duration_s=DURATION_S):
@@ -137,7 +121,7 @@ def test_every_layout_runs_the_same_lockstep_episode(layout_runs, layout):
 
 
 def test_container_refuses_unknown_nodes(graph):
-    proc = start_container(graph, ("instrument", "camera"))
+    proc = graph.start_container(("instrument", "camera"))
     assert proc.wait(20) == 2
     assert "camera" in graph.log("instrument+camera")
 
@@ -227,10 +211,11 @@ def test_runtime_parameter_change_is_validated(graph):
 def test_restarted_tracker_reacquires_and_episode_is_unchanged(graph):
     graph.listen(EpisodeResult, topics.EPISODE_RESULT, topics.EVENTS_QOS)
     graph.listen(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
-    for name in ("stage", "tracker", "supervisor"):
-        graph.start(name)
-    graph.start("instrument", seed=21, episode_duration_s=1.0, resend_timeout_s=0.2,
-                min_scan_subscribers=3)
+    # the tracker in a process of its own, the rest in one (the tracker_apart layout)
+    graph.start("tracker")
+    graph.start_container(("stage", "supervisor", "instrument"),
+                          instrument=dict(seed=21, episode_duration_s=1.0,
+                                          resend_timeout_s=0.2, min_scan_subscribers=3))
     graph.wait_for(lambda: len(graph.received(topics.PHOTON_SCAN)) > 500, 30, "500 scans")
     graph.procs["tracker"].kill()
     graph.procs["tracker"].wait()

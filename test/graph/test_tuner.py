@@ -61,10 +61,9 @@ def test_tuner_node_reports_progress_and_its_params_drive_the_graph(graph, tmp_p
     assert set(trk) <= {p.name for p in TRACKER_PARAMS}
     graph.listen(EpisodeResult, topics.EPISODE_RESULT, topics.EVENTS_QOS)
     graph.listen(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
-    graph.start("stage")
-    graph.start("tracker", **trk)
-    graph.start("supervisor")
-    graph.start("instrument", **inst, seed=5, episode_duration_s=0.3, min_scan_subscribers=3)
+    graph.start_container(("stage", "tracker", "supervisor", "instrument"), tracker=trk,
+                          instrument=dict(inst, seed=5, episode_duration_s=0.3,
+                                          min_scan_subscribers=3))
     graph.wait_for(lambda: graph.received(topics.EPISODE_RESULT), 60, "the episode result")
     result = graph.received(topics.EPISODE_RESULT)[0]
     assert {len(m.counts) for m in graph.received(topics.PHOTON_SCAN)} == {int(theta[2])}

@@ -219,8 +219,6 @@ def test_the_sim_viewer_from_the_seed_shows_the_ground_truth(graph):
     graph.listen(PhotonScan, topics.PHOTON_SCAN, topics.LOOP_QOS)
     graph.listen(Vector3Stamped, view.ERROR, view.VIEW_QOS)
     graph.start("sim_viewer", truth_from_seed=True, display_rate_hz=50.0)
-    for name in ("stage", "tracker", "supervisor"):
-        graph.start(name)
     # viewer/error is volatile: this test's reader must know the viewer's writer before the
     # episode (a short one) starts
     graph.wait_for(lambda: graph.node.count_publishers("/" + view.ERROR) >= 1, 60,
@@ -230,10 +228,13 @@ def test_the_sim_viewer_from_the_seed_shows_the_ground_truth(graph):
     # for one reader let the episode start once the supervisor's was matched, before the
     # sim_viewer's, and the sim_viewer never saw scan 0 (no particle, nothing published)
     n_scans = 2000
-    instrument = graph.start("instrument", episode_duration_s=n_scans / 2000.0,
-                             min_scan_subscribers=3, min_timing_subscribers=2)
-    graph.wait_for(lambda: instrument.poll() is not None, 120, "the episode's end")
-    assert instrument.returncode == 0, graph.log("instrument")[-2000:]
+    # the loop's nodes in one process (the container exits when the instrument is done)
+    loop = graph.start_container(("stage", "tracker", "supervisor", "instrument"),
+                                 instrument=dict(episode_duration_s=n_scans / 2000.0,
+                                                 min_scan_subscribers=3,
+                                                 min_timing_subscribers=2))
+    graph.wait_for(lambda: loop.poll() is not None, 120, "the episode's end")
+    assert loop.returncode == 0, graph.log("stage+tracker+supervisor+instrument")[-2000:]
     graph.wait_for(lambda: len(graph.received(topics.PHOTON_SCAN)) >= n_scans, 30,
                    "every scan at this test's reader")
     stamp = lambda h: h.stamp.sec * 10**9 + h.stamp.nanosec  # noqa: E731
