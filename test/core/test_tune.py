@@ -129,10 +129,12 @@ def test_interrupted_tuning_resumes_to_the_identical_result(tmp_path, stop_at,
 
 @pytest.mark.slow
 def test_resume_false_starts_over(tmp_path):
-    tune(BASE, CFG, checkpoint_dir=tmp_path)
+    first = tune(BASE, CFG, checkpoint_dir=tmp_path)
     counter = Counting()
-    tune(BASE, CFG, checkpoint_dir=tmp_path, resume=False, evaluator=counter)
-    assert counter.thetas == tune(BASE, CFG).evaluations - 1
+    again = tune(BASE, CFG, checkpoint_dir=tmp_path, resume=False, evaluator=counter)
+    # every evaluation again (less the validation, which Counting does not see)
+    assert counter.thetas == first.evaluations - 1
+    same_result(again, first)
 
 
 def test_checkpoints_of_other_episodes_are_refused(tmp_path):
