@@ -35,7 +35,7 @@ SRC_FILES := $(shell find src -type f \
 	-not -path '*.egg-info/*' -not -name '*.pyc' -not -name '*~' \
 	-not -name '.*.swp' 2>/dev/null | LC_ALL=C sort)
 
-.PHONY: venv build test test-core run run-reference tune-demo clean distclean FORCE
+.PHONY: venv build test numba-warm test-core run run-reference tune-demo clean distclean FORCE
 
 venv: $(VENV_STAMP)
 
@@ -81,10 +81,16 @@ $(BUILD_STAMP): $(ROS_STAMP) $(SRC_FILES) $(SRC_LIST) env.sh
 # real-time ones, one at a time, with nothing beside them.
 TEST_WORKERS ?= 2
 PYTEST := python -m pytest -q
-test: build
+test: build numba-warm
 	. ./env.sh && ruff check $(RUFF_EXCLUDE) . \
 	  && $(PYTEST) -n $(TEST_WORKERS) --dist loadgroup -m "not realtime" test \
 	  && $(PYTEST) -m realtime test
+
+# numba's kernels compiled once into the tests' cache (test/numba_warmup.py; a no-op once
+# it holds them), beside the colcon build: with an empty cache the two workers compiled
+# the same kernels side by side, inside the test run (~15 s of one core)
+numba-warm: $(VENV_STAMP)
+	. ./env.sh && python test/numba_warmup.py
 
 # No DDS, no colcon build: the numerics and the package layout, for the edit loop; the
 # long core tests (marked slow) run in `make test` only.

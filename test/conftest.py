@@ -4,31 +4,19 @@ them after the parallel part)."""
 
 from __future__ import annotations
 
-import hashlib
 import os
 from pathlib import Path
 
+import numba_warmup
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-
-
-def _numba_cache_dir() -> Path:
-    """build/numba_cache/<digest of the core sources>: numba (cache=True) checks only the
-    timestamp of the file a kernel is defined in, yet the evaluator's kernels inline
-    functions of other modules (ml_tracker.inverse3_into); a cache per version of the
-    core sources is never stale."""
-    digest = hashlib.sha1()
-    for path in sorted(ROOT.glob("src/*/*/core/**/*.py")):
-        digest.update(path.relative_to(ROOT).as_posix().encode() + b"\0" + path.read_bytes())
-    return ROOT / "build" / "numba_cache" / digest.hexdigest()[:12]
-
-
-# The compiled kernels are compiled once per test run and machine and cached under build/
-# (git-ignored, writable, removed by `make clean`), not beside the sources; set before a
-# test module imports numba, and inherited by the node processes the tests start.
-os.environ.setdefault("NUMBA_CACHE_DIR", str(_numba_cache_dir()))
+# The compiled kernels are compiled once per version of the core sources and machine and
+# cached under build/ (git-ignored, writable, removed by `make clean`; test/numba_warmup.py
+# fills it), not beside the sources; set before a test module imports numba, and inherited
+# by the node processes the tests start.
+os.environ.setdefault("NUMBA_CACHE_DIR", str(numba_warmup.cache_dir()))
 
 # One BLAS thread in every node process a test starts, as the graph command and the launch
 # file give theirs (graph_description.process_env)
