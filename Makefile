@@ -2,7 +2,7 @@
 #
 #   make venv    .venv with ROS 2 and every Python dependency (requirements.txt)
 #   make build   the venv, and colcon build of every package under src/ (skipped if unchanged)
-#   make test    build, then ruff and every test (the real-time ones last, on their own)
+#   make test    build and fill numba's kernel cache, then ruff and every test (real time last)
 #   make test-core  the core and layout tests but the slow ones (no build, no DDS; the edit loop)
 #   make run     build, then one closed-loop episode
 #   make tune-demo  build, then episode bags -> PSO tuning -> the graph with the tuned params
