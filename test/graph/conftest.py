@@ -101,27 +101,25 @@ class Graph:
             return list(self.messages[topic])
 
     def start(self, name: str, **params) -> subprocess.Popen:
-        overrides = self.tmp / f"{name}_{len(self.procs)}.yaml"
-        overrides.write_text(yaml.safe_dump({name: {"ros__parameters": params}}))
-        log = open(self.tmp / f"{name}.log", "a")
-        cmd = [str(EXECUTABLES[name]), "--ros-args", "-r", f"__node:={name}",
-               "--params-file", str(GRAPH_YAML), "--params-file", str(overrides)]
-        proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT)
-        self.procs[name] = proc
-        return proc
+        return self._launch(name, [str(EXECUTABLES[name]), "--ros-args", "-r",
+                                   f"__node:={name}"], {name: params})
 
     def start_container(self, nodes, **params_by_node) -> subprocess.Popen:
         """Start several nodes in one ``container`` process (a layout's shared process),
         named ``"+".join(nodes)`` in :attr:`procs` and its log: what a test needs of a
         graph where which process a node is in is not what it checks (three node
         processes fewer than :meth:`start` for each, and the in-process hops are faster)."""
-        name = "+".join(nodes)
+        return self._launch("+".join(nodes), [str(CONTAINER), *nodes, "--ros-args"],
+                            params_by_node)
+
+    def _launch(self, name: str, head: list[str], params_by_node: dict) -> subprocess.Popen:
+        """Run ``head`` with the graph's params file and an overrides file of
+        ``params_by_node``, logging to <name>.log; the process is ``procs[name]``."""
         overrides = self.tmp / f"{name}_{len(self.procs)}.yaml"
         overrides.write_text(yaml.safe_dump({node: {"ros__parameters": params}
                                              for node, params in params_by_node.items()}))
-        cmd = [str(CONTAINER), *nodes, "--ros-args", "--params-file", str(GRAPH_YAML),
-               "--params-file", str(overrides)]
         log = open(self.tmp / f"{name}.log", "a")
+        cmd = head + ["--params-file", str(GRAPH_YAML), "--params-file", str(overrides)]
         proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT)
         self.procs[name] = proc
         return proc
