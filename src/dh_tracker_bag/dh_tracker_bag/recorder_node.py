@@ -243,7 +243,7 @@ def main(args: list[str] | None = None) -> None:
     import rclpy
     from rclpy.exceptions import InvalidParameterValueException, ParameterException
 
-    from dh_tracker_common.params import init_ros, make_executor, spin_once_or_stop
+    from dh_tracker_common.params import destroy_nodes, init_ros, make_executor, spin_once_or_stop
     from dh_tracker_common.realtime import configure_process
 
     # DH_TRACKER_REALTIME_PRIORITY (graph --record beside a SCHED_FIFO loop): before
@@ -277,9 +277,7 @@ def main(args: list[str] | None = None) -> None:
         raise SystemExit(2) from None
     finally:
         stop.cleaning_up()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        destroy_nodes([] if node is None else [node], "recorder")
         stop.exiting()
 
 

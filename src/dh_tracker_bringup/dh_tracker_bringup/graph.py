@@ -293,6 +293,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from dh_tracker_common import topics
     from dh_tracker_common.dds import use_loopback_profile
+    from dh_tracker_common.params import destroy_nodes
 
     use_loopback_profile()          # this process and the nodes it starts: loopback only
     from dh_tracker_msgs.msg import EpisodeResult
@@ -352,8 +353,7 @@ def main(argv: list[str] | None = None) -> int:
                 break
     finally:
         graph.stop()
-        node.destroy_node()
-        rclpy.try_shutdown()
+        destroy_nodes([node], "graph")
     for r in results:
         d_um2 = r.diffusion_coefficient * 1e12
         print(format_summary(_summary(r), f"graph episode {r.episode_index} (seed {r.seed}, "

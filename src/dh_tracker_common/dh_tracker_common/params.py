@@ -39,8 +39,8 @@ from rclpy.parameter import Parameter
 from .core.validation import ConfigError
 
 __all__ = ["M_PER_NM", "CallbackTiming", "Param", "StopSignals", "check_overrides",
-           "checked_params_files", "declare", "init_ros", "make_executor", "queue_qos",
-           "run_node", "run_nodes", "spin_once_or_stop", "spin_until_or_stop",
+           "checked_params_files", "declare", "destroy_nodes", "init_ros", "make_executor",
+           "queue_qos", "run_node", "run_nodes", "spin_once_or_stop", "spin_until_or_stop",
            "validate_changes"]
 
 #: environment variable naming a folder: nodes then write per-callback timings there
@@ -519,10 +519,39 @@ def run_nodes(nodes: Sequence[tuple[Callable[[], Node], Callable[[Node], bool] |
     finally:
         stop.cleaning_up()
         wait_for_acks(created, stop=stop)
-        for node in reversed(created):
-            node.destroy_node()
-        rclpy.try_shutdown()
+        destroy_nodes(created, os.path.basename(sys.argv[0]))
         stop.exiting()
+
+
+def destroy_nodes(nodes: Sequence[Node], name: str) -> None:
+    """Destroy ``nodes`` (the last destroyed first) and shut rclpy down, with the
+    middleware's part bounded by :func:`~dh_tracker_common.teardown.exit_if_stuck`: a
+    process whose DDS participant does not come down within
+    :data:`~dh_tracker_common.teardown.TEARDOWN_TIMEOUT_S` writes one line, naming
+    ``name``, and ends with status 0 (Fast DDS 2.14 can hang there for good).
+
+    Each node's own clean-up, its ``destroy_node`` up to rclpy's, runs first and unbounded
+    (a tuner waits for its evaluation, a recorder closes its bag). Meanwhile the first
+    node's rcl handle is held in use, which defers its finalization. The participant goes
+    with the process's last rcl node, so it is destroyed only inside the bound."""
+    import rclpy
+
+    from .teardown import TEARDOWN_TIMEOUT_S, exit_if_stuck
+
+    line = (f"[WARN] [{name}]: the DDS participant was not destroyed within "
+            f"{TEARDOWN_TIMEOUT_S:g} s (a Fast DDS 2.14 deadlock); the process ends without "
+            "it, with status 0")
+    held = nodes[0].handle if nodes else None
+    if held is not None:
+        held.__enter__()
+    try:
+        for node in reversed(nodes):
+            node.destroy_node()
+    finally:
+        with exit_if_stuck(TEARDOWN_TIMEOUT_S, line):
+            if held is not None:
+                held.__exit__(None, None, None)
+            rclpy.try_shutdown()
 
 
 #: a stopping node waits at most this long for its reliable subscribers' acknowledgements, s
