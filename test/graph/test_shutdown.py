@@ -1,11 +1,17 @@
 """How the graph ends: the instrument's process (whose exit ends `ros2 launch` and the
 `graph` command) exits only once the supervisor has published the last episode's result,
-even when the supervisor has fallen behind the loop."""
+even when the supervisor has fallen behind the loop; and a node process's DDS participant
+comes down inside the bound on its teardown."""
 
 from __future__ import annotations
 
+import ast
 import signal
+import subprocess
+import sys
 import time
+
+import pytest
 
 from dh_tracker_common import topics
 from dh_tracker_msgs.msg import EpisodeResult
@@ -90,3 +96,51 @@ def test_an_end_request_names_its_episode(graph):
     ended = call(0)
     assert ended.success and ended.message.startswith("ended episode 0 at scan ")
     graph.wait_for(lambda: "episode 0 ended" in graph.log("instrument"), 30, "the end")
+
+
+#: a process with one node, spun by an executor or by rclpy's global one, destroyed with
+#: params.destroy_nodes; the bound is replaced by a probe that lists the DDS threads on
+#: entering and on leaving it
+PARTICIPANT_PROBE = """
+import contextlib, os, sys
+import rclpy
+from rclpy.node import Node
+from dh_tracker_common import params, teardown
+
+def dds_threads():
+    return sorted(n for n in (open(f"/proc/self/task/{t}/comm").read().strip()
+                              for t in os.listdir("/proc/self/task")) if n.startswith("dds."))
+seen = {}
+@contextlib.contextmanager
+def probe(timeout_s, line):
+    seen["entering"] = dds_threads()
+    yield
+    seen["leaving"] = dds_threads()
+teardown.exit_if_stuck = probe
+rclpy.init()
+node = Node("probe")
+node.create_timer(0.01, lambda: None)
+if sys.argv[1] == "executor":
+    executor = params.make_executor()
+    executor.add_node(node)
+    executor.spin_once(timeout_sec=0.1)
+    params.destroy_nodes([node], "probe", executor)
+else:
+    rclpy.spin_once(node, timeout_sec=0.1)
+    params.destroy_nodes([node], "probe")
+print(repr(seen))
+"""
+
+
+@pytest.mark.parametrize("spun_by", ["executor", "global"])
+def test_the_dds_participant_is_destroyed_inside_the_teardown_bound(graph, spun_by):
+    """The EventsExecutor holds its nodes' entities in use until it is shut down; the
+    participant used to come down only when the executor was garbage-collected, after the
+    bound had been left (a process hung there for good: teardown.py)."""
+    done = subprocess.run([sys.executable, "-c", PARTICIPANT_PROBE, spun_by], env=graph.env,
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    seen = ast.literal_eval(done.stdout.strip().splitlines()[-1])
+    # the event thread is the participant's; the shared-memory watchdog is the process's
+    assert "dds.ev.0" in seen["entering"]
+    assert seen["leaving"] == ["dds.shm.wdog"]

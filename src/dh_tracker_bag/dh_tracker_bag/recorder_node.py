@@ -253,7 +253,7 @@ def main(args: list[str] | None = None) -> None:
     # draining, but not closing the bag); rclpy's handlers would shut the context down
     # before the drain.
     _, _, stop = init_ros(args)
-    node = None
+    node = executor = None
     try:
         node = Recorder()      # declare() refuses an undeclared override first
         executor = make_executor()
@@ -277,7 +277,7 @@ def main(args: list[str] | None = None) -> None:
         raise SystemExit(2) from None
     finally:
         stop.cleaning_up()
-        destroy_nodes([] if node is None else [node], "recorder")
+        destroy_nodes([] if node is None else [node], "recorder", executor)
         stop.exiting()
 
 

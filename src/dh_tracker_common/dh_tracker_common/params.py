@@ -481,6 +481,7 @@ def run_nodes(nodes: Sequence[tuple[Callable[[], Node], Callable[[Node], bool] |
     configure_process(name=os.path.basename(sys.argv[0]))
     argv, files, stop = init_ros(args)
     created: list[Node] = []
+    executor = None
     try:
         for factory, _ in nodes:
             created.append(factory())
@@ -519,11 +520,11 @@ def run_nodes(nodes: Sequence[tuple[Callable[[], Node], Callable[[Node], bool] |
     finally:
         stop.cleaning_up()
         wait_for_acks(created, stop=stop)
-        destroy_nodes(created, os.path.basename(sys.argv[0]))
+        destroy_nodes(created, os.path.basename(sys.argv[0]), executor)
         stop.exiting()
 
 
-def destroy_nodes(nodes: Sequence[Node], name: str) -> None:
+def destroy_nodes(nodes: Sequence[Node], name: str, executor: Any = None) -> None:
     """Destroy ``nodes`` (the last destroyed first) and shut rclpy down, with the
     middleware's part bounded by :func:`~dh_tracker_common.teardown.exit_if_stuck`: a
     process whose DDS participant does not come down within
@@ -531,9 +532,12 @@ def destroy_nodes(nodes: Sequence[Node], name: str) -> None:
     ``name``, and ends with status 0 (Fast DDS 2.14 can hang there for good).
 
     Each node's own clean-up, its ``destroy_node`` up to rclpy's, runs first and unbounded
-    (a tuner waits for its evaluation, a recorder closes its bag). Meanwhile the first
-    node's rcl handle is held in use, which defers its finalization. The participant goes
-    with the process's last rcl node, so it is destroyed only inside the bound."""
+    (a tuner waits for its evaluation, a recorder closes its bag). The participant goes
+    with the process's last rcl node, whose finalization waits until nothing holds the node
+    or its entities in use. So the ``executor`` the nodes spin in is shut down first (the
+    EventsExecutor holds their entities in use until then, and would finalize them when it
+    is garbage-collected, outside the bound), and the first node's handle is held in use
+    while the nodes are destroyed: the participant is destroyed only inside the bound."""
     import rclpy
 
     from .teardown import TEARDOWN_TIMEOUT_S, exit_if_stuck
@@ -541,6 +545,8 @@ def destroy_nodes(nodes: Sequence[Node], name: str) -> None:
     line = (f"[WARN] [{name}]: the DDS participant was not destroyed within "
             f"{TEARDOWN_TIMEOUT_S:g} s (a Fast DDS 2.14 deadlock); the process ends without "
             "it, with status 0")
+    if executor is not None:
+        executor.shutdown()
     held = nodes[0].handle if nodes else None
     if held is not None:
         held.__enter__()
