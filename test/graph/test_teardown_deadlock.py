@@ -1,0 +1,101 @@
+"""Fast DDS 2.14's participant-teardown deadlock, forced with gdb in a real node process
+(fastdds_deadlock_gdb.py gives the steps): the main thread spins in
+``DomainParticipant::set_listener`` holding the mutex that a discovery callback needs to
+finish. The node's bound (dh_tracker_common.teardown) ends the process with status 0 and
+one line. A plain rclpy node forced the same way spun at one core until killed (30 s)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from dh_tracker_common.teardown import TEARDOWN_TIMEOUT_S
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[1]
+STAGE = ROOT / "install" / "dh_tracker_sim" / "lib" / "dh_tracker_sim" / "stage"
+LINE = ("[WARN] [stage]: the DDS participant was not destroyed within 2.5 s (a Fast DDS 2.14 "
+        "deadlock); the process ends without it, with status 0")
+
+#: a second participant with a subscription that it destroys on cue: its goodbye is the
+#: discovery callback the victim is running when its main thread tears down
+PEER = """
+import os, sys, rclpy
+from std_msgs.msg import String
+marks = sys.argv[1]
+rclpy.init()
+node = rclpy.create_node("peer")
+sub = node.create_subscription(String, "deadlock_probe", lambda m: None, 10)
+open(os.path.join(marks, "peer_ready"), "w").close()
+while not os.path.exists(os.path.join(marks, "remove_reader")):
+    rclpy.spin_once(node, timeout_sec=0.01)
+node.destroy_subscription(sub)
+while not os.path.exists(os.path.join(marks, "end")):
+    rclpy.spin_once(node, timeout_sec=0.01)
+"""
+
+
+def _wait(path: Path, timeout_s: float) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if path.exists():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU time of the thread ``pid`` (the main thread of that process)."""
+    fields = Path(f"/proc/{pid}/task/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+@pytest.mark.skipif(shutil.which("gdb") is None, reason="needs gdb")
+def test_a_node_in_the_fastdds_teardown_deadlock_ends_with_status_0_and_one_line(graph,
+                                                                               tmp_path):
+    assert f"{TEARDOWN_TIMEOUT_S:g} s" in LINE
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    log = tmp_path / "stage.log"
+    victim = subprocess.Popen([str(STAGE), "--ros-args", "-r", "__node:=stage"],
+                              env=graph.env, stdout=open(log, "w"), stderr=subprocess.STDOUT)
+    peer = subprocess.Popen([sys.executable, "-c", PEER, str(marks)], env=graph.env)
+    debugger = None
+    try:
+        assert _wait(marks / "peer_ready", 60), "the peer did not start"
+        graph.wait_for(lambda: "stage ready" in log.read_text(), 60, "the stage")
+        time.sleep(2.0)                  # the two participants have discovered each other
+        debugger = subprocess.Popen(
+            ["gdb", "-q", "-nx", "-x", str(HERE / "fastdds_deadlock_gdb.py")],
+            env=dict(os.environ, VICTIM_PID=str(victim.pid), MARKS=str(marks)),
+            stdin=subprocess.PIPE, stdout=open(tmp_path / "gdb.log", "w"),
+            stderr=subprocess.STDOUT)
+        if not _wait(marks / "attached", 60):
+            pytest.skip(f"gdb could not attach: {(tmp_path / 'gdb.log').read_text()[-500:]}")
+        victim.send_signal(signal.SIGINT)
+        for step in ("main_stopped", "cb_stopped", "released"):
+            assert _wait(marks / step, 30), (step, log.read_text()[-2000:])
+        # The bound's threads are held where they write the line and exit; meanwhile the
+        # main thread spins (it is still running, and its CPU time grows).
+        for step in ("bound_line", "bound_exit"):
+            assert _wait(marks / step, 30), (step, log.read_text()[-2000:])
+        before = _cpu_s(victim.pid)
+        time.sleep(0.5)
+        assert victim.poll() is None
+        assert _cpu_s(victim.pid) - before > 0.2, "the main thread was not spinning"
+        (marks / "end").touch()
+        assert victim.wait(30) == 0
+        assert LINE in log.read_text().splitlines()
+    finally:
+        (marks / "end").touch()
+        for proc in (victim, peer, debugger):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
