@@ -2,7 +2,7 @@
 (fastdds_deadlock_gdb.py gives the steps): the main thread spins in
 ``DomainParticipant::set_listener`` holding the mutex that a discovery callback needs to
 finish. The node's bound (dh_tracker_common.teardown) ends the process with status 0 and
-one line. A plain rclpy node forced the same way spun at one core until killed (30 s)."""
+one line; without the bound the process spins there until it is killed."""
 
 from __future__ import annotations
 

@@ -9,10 +9,11 @@ the sum overflows to a negative time, and every ``pthread_cond_timedwait`` retur
 *without releasing the mutex*. The waiting thread spins holding it, while the callback it
 waits for needs that mutex to finish. If a discovery callback is running at that moment (a
 peer announcing that its reader is gone: every process of a graph stopping together), the
-process never exits and burns a core. eProsima/Fast-DDS#6513 reports the spin. Here it
-happened to 1 of ~400 node exits when every process of the graph got SIGINT at once. The
-main thread spins inside rclpy with the GIL held, so no Python code, no thread and no signal
-handler, runs in the process again.
+process never exits and burns a core. eProsima/Fast-DDS#6513 reports the spin. Measured
+on a 2-core machine: 1 of 400 node exits, every process of a lockstep graph given SIGINT at
+once. The main thread spins inside rclpy with the GIL held, so no Python code, no thread
+and no signal handler, runs in the process again. ``test/graph/test_teardown_deadlock.py``
+forces the interleaving with gdb.
 
 :func:`exit_if_stuck` arms two POSIX timers whose expiry calls C functions of the C library
 in threads of their own (``SIGEV_THREAD``), so nothing needs the interpreter. If the
