@@ -5,15 +5,15 @@ participant when its last node is destroyed. That starts with
 ``DomainParticipant::set_listener(nullptr)``, which waits, with an infinite timeout, until
 no discovery callback is running. With the libstdc++ the ROS 2 wheels are built against,
 that wait converts its deadline (``steady_clock::time_point::max()``) to the system clock,
-the sum overflows to a negative time, and every ``pthread_cond_timedwait`` returns EINVAL
-*without releasing the mutex*. The waiting thread spins holding it, while the callback it
-waits for needs that mutex to finish. If a discovery callback is running at that moment (a
-peer announcing that its reader is gone: every process of a graph stopping together), the
-process never exits and burns a core. eProsima/Fast-DDS#6513 reports the spin. Measured
-on a 2-core machine: 1 of 400 node exits, every process of a lockstep graph given SIGINT at
-once. The main thread spins inside rclpy with the GIL held, so no Python code, no thread
-and no signal handler, runs in the process again. ``test/graph/test_teardown_deadlock.py``
-forces the interleaving with gdb.
+the sum overflows to a negative time whose nanoseconds field is negative, and
+``pthread_cond_timedwait`` returns EINVAL *without releasing the mutex*. The waiting thread
+spins holding it, while the callback it waits for needs that mutex to finish. If a
+discovery callback is running at that moment (a peer announcing that its reader is gone:
+every process of a graph stopping together), the process never exits and burns a core.
+eProsima/Fast-DDS#6513 reports the spin. Measured on a 2-core machine: 1 of 400 node exits,
+every process of a lockstep graph given SIGINT at once. The main thread spins inside rclpy
+with the GIL held, so no Python code, no thread and no signal handler, runs in the process
+again. ``test/graph/test_teardown_deadlock.py`` forces the interleaving with gdb.
 
 :func:`exit_if_stuck` arms two POSIX timers whose expiry calls C functions of the C library
 in threads of their own (``SIGEV_THREAD``), so nothing needs the interpreter. If the
@@ -59,7 +59,8 @@ class _SigEvent(ctypes.Structure):
 
     _fields_ = [("value", ctypes.c_void_p), ("signo", ctypes.c_int),
                 ("notify", ctypes.c_int), ("function", ctypes.c_void_p),
-                ("attributes", ctypes.c_void_p), ("_pad", ctypes.c_byte * 32)]
+                ("attributes", ctypes.c_void_p),
+                ("_pad", ctypes.c_byte * (64 - 3 * ctypes.sizeof(ctypes.c_void_p) - 8))]
 
 
 class _Timespec(ctypes.Structure):
