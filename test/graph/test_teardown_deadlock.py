@@ -19,8 +19,6 @@ import pytest
 from dh_tracker_common.teardown import TEARDOWN_TIMEOUT_S
 
 HERE = Path(__file__).resolve().parent
-ROOT = HERE.parents[1]
-STAGE = ROOT / "install" / "dh_tracker_sim" / "lib" / "dh_tracker_sim" / "stage"
 LINE = ("[WARN] [stage]: the DDS participant was not destroyed within 2.5 s (a Fast DDS 2.14 "
         "deadlock); the process ends without it, with status 0")
 
@@ -42,15 +40,6 @@ while not os.path.exists(os.path.join(marks, "end")):
 """
 
 
-def _wait(path: Path, timeout_s: float) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if path.exists():
-            return True
-        time.sleep(0.02)
-    return False
-
-
 def _cpu_s(pid: int) -> float:
     """User + system CPU time of the thread ``pid`` (the main thread of that process)."""
     fields = Path(f"/proc/{pid}/task/{pid}/stat").read_text().rsplit(")", 1)[1].split()
@@ -63,39 +52,37 @@ def test_a_node_in_the_fastdds_teardown_deadlock_ends_with_status_0_and_one_line
     assert f"{TEARDOWN_TIMEOUT_S:g} s" in LINE
     marks = tmp_path / "marks"
     marks.mkdir()
-    log = tmp_path / "stage.log"
-    victim = subprocess.Popen([str(STAGE), "--ros-args", "-r", "__node:=stage"],
-                              env=graph.env, stdout=open(log, "w"), stderr=subprocess.STDOUT)
+    victim = graph.start("stage")
     peer = subprocess.Popen([sys.executable, "-c", PEER, str(marks)], env=graph.env)
     debugger = None
     try:
-        assert _wait(marks / "peer_ready", 60), "the peer did not start"
-        graph.wait_for(lambda: "stage ready" in log.read_text(), 60, "the stage")
+        graph.wait_for((marks / "peer_ready").exists, 60, "the peer")
+        graph.wait_for(lambda: "stage ready" in graph.log("stage"), 60, "the stage")
         time.sleep(2.0)                  # the two participants have discovered each other
         debugger = subprocess.Popen(
             ["gdb", "-q", "-nx", "-x", str(HERE / "fastdds_deadlock_gdb.py")],
             env=dict(os.environ, VICTIM_PID=str(victim.pid), MARKS=str(marks)),
             stdin=subprocess.PIPE, stdout=open(tmp_path / "gdb.log", "w"),
             stderr=subprocess.STDOUT)
-        if not _wait(marks / "attached", 60):
+        try:
+            graph.wait_for((marks / "attached").exists, 60, "gdb's attach")
+        except AssertionError:
             pytest.skip(f"gdb could not attach: {(tmp_path / 'gdb.log').read_text()[-500:]}")
         victim.send_signal(signal.SIGINT)
-        for step in ("main_stopped", "cb_stopped", "released"):
-            assert _wait(marks / step, 30), (step, log.read_text()[-2000:])
         # The bound's threads are held where they write the line and exit; meanwhile the
         # main thread spins (it is still running, and its CPU time grows).
-        for step in ("bound_line", "bound_exit"):
-            assert _wait(marks / step, 30), (step, log.read_text()[-2000:])
+        for step in ("main_stopped", "cb_stopped", "released", "bound_line", "bound_exit"):
+            graph.wait_for((marks / step).exists, 30, step)
         before = _cpu_s(victim.pid)
         time.sleep(0.5)
         assert victim.poll() is None
         assert _cpu_s(victim.pid) - before > 0.2, "the main thread was not spinning"
         (marks / "end").touch()
         assert victim.wait(30) == 0
-        assert LINE in log.read_text().splitlines()
+        assert LINE in graph.log("stage").splitlines()
     finally:
         (marks / "end").touch()
-        for proc in (victim, peer, debugger):
+        for proc in (peer, debugger):
             if proc is not None and proc.poll() is None:
                 proc.kill()
                 proc.wait()

@@ -72,17 +72,21 @@ class _ITimerSpec(ctypes.Structure):
 
 
 class _Timer:
-    """A one-shot POSIX timer that calls ``function(argument)`` in a new thread."""
+    """A one-shot POSIX timer that calls ``function(argument)`` in a new thread; a buffer
+    passed as the argument (its address) is kept alive with the timer."""
 
-    def __init__(self, libc: ctypes.CDLL, function: object, argument: int | None,
+    def __init__(self, libc: ctypes.CDLL, function: object, argument: ctypes.Array | None,
                  delay_s: float) -> None:
         self._libc = libc
         self._id = ctypes.c_void_p()
-        event = _SigEvent(value=argument, notify=_SIGEV_THREAD,
+        self._argument = argument
+        event = _SigEvent(value=None if argument is None else ctypes.addressof(argument),
+                          notify=_SIGEV_THREAD,
                           function=ctypes.cast(function, ctypes.c_void_p).value)
         if libc.timer_create(_CLOCK_MONOTONIC, ctypes.byref(event),
                              ctypes.byref(self._id)) != 0:
-            raise OSError(ctypes.get_errno(), os.strerror(ctypes.get_errno()))
+            error = ctypes.get_errno()
+            raise OSError(error, os.strerror(error))
         sec = int(delay_s)
         when = _ITimerSpec(value=_Timespec(sec, int((delay_s - sec) * 1e9)))
         if libc.timer_settime(self._id, 0, ctypes.byref(when), None) != 0:
@@ -105,9 +109,9 @@ def _leave_fifo() -> None:
         pass
 
 
-def _arm(timeout_s: float, line: str) -> tuple[list[_Timer], ctypes.Array | None]:
+def _arm(timeout_s: float, line: str) -> list[_Timer]:
     if not sys.platform.startswith("linux"):
-        return [], None
+        return []
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.timer_create  # noqa: B018 - in libc since glibc 2.34, in librt before
@@ -125,14 +129,13 @@ def _arm(timeout_s: float, line: str) -> tuple[list[_Timer], ctypes.Array | None
             stream.flush()
     # The C library's stdout, unbuffered: _exit() flushes nothing.
     libc.setvbuf(ctypes.c_void_p.in_dll(libc, "stdout"), None, _IONBF, 0)
-    text = ctypes.create_string_buffer(line.encode())
-    say = _Timer(libc, libc.puts, ctypes.addressof(text), timeout_s)
+    say = _Timer(libc, libc.puts, ctypes.create_string_buffer(line.encode()), timeout_s)
     try:
         end = _Timer(libc, libc._exit, None, timeout_s + _LINE_LEAD_S)
     except OSError:
         say.cancel()
         raise
-    return [say, end], text
+    return [say, end]
 
 
 @contextmanager
@@ -142,14 +145,13 @@ def exit_if_stuck(timeout_s: float, line: str) -> Iterator[None]:
     (see the module's docstring for when that is needed). A system that refuses the timers
     gets one warning on standard error and runs the block unguarded."""
     try:
-        timers, text = _arm(timeout_s, line)
+        timers = _arm(timeout_s, line)
     except OSError as error:
         print(f"warning: no bound on the DDS teardown (POSIX timers: {error})",
               file=sys.stderr, flush=True)
-        timers, text = [], None
+        timers = []
     try:
         yield
     finally:
         for timer in timers:
             timer.cancel()
-        del text
