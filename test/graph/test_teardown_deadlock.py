@@ -40,10 +40,11 @@ while not os.path.exists(os.path.join(marks, "end")):
 """
 
 
-def _cpu_s(pid: int) -> float:
-    """User + system CPU time of the thread ``pid`` (the main thread of that process)."""
+def _main_thread(pid: int) -> tuple[str, float]:
+    """State (R: running or waiting for a CPU, S: sleeping, ...) and user + system CPU
+    time, s, of the main thread of process ``pid``."""
     fields = Path(f"/proc/{pid}/task/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return fields[0], (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 @pytest.mark.skipif(shutil.which("gdb") is None, reason="needs gdb")
@@ -69,14 +70,20 @@ def test_a_node_in_the_fastdds_teardown_deadlock_ends_with_status_0_and_one_line
         except AssertionError:
             pytest.skip(f"gdb could not attach: {(tmp_path / 'gdb.log').read_text()[-500:]}")
         victim.send_signal(signal.SIGINT)
-        # The bound's threads are held where they write the line and exit; meanwhile the
-        # main thread spins (it is still running, and its CPU time grows).
+        # The bound's threads are held where they write the line and exit.
         for step in ("main_stopped", "cb_stopped", "released", "bound_line", "bound_exit"):
             graph.wait_for((marks / step).exists, 30, step)
-        before = _cpu_s(victim.pid)
-        time.sleep(0.5)
+        # The main thread spins: it never sleeps (state R in every sample, where a thread
+        # blocked on the mutex would be S) and its CPU time grows, by whatever share of a
+        # CPU a busy machine gives it.
+        _, cpu_before = _main_thread(victim.pid)
+        states = []
+        for _ in range(25):
+            time.sleep(0.02)
+            states.append(_main_thread(victim.pid)[0])
         assert victim.poll() is None
-        assert _cpu_s(victim.pid) - before > 0.2, "the main thread was not spinning"
+        assert set(states) == {"R"}, f"the main thread was not spinning: {states}"
+        assert _main_thread(victim.pid)[1] > cpu_before, "the main thread was not spinning"
         (marks / "end").touch()
         assert victim.wait(30) == 0
         assert LINE in graph.log("stage").splitlines()
