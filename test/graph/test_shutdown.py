@@ -132,6 +132,10 @@ print(repr(seen))
 """
 
 
+#: Fast DDS threads that belong to the process, not to a participant
+PROCESS_THREADS = {"dds.shm.wdog", "dds.log"}
+
+
 @pytest.mark.parametrize("spun_by", ["executor", "global"])
 def test_the_dds_participant_is_destroyed_inside_the_teardown_bound(graph, spun_by):
     """The EventsExecutor holds its nodes' entities in use until it is shut down; the
@@ -141,6 +145,9 @@ def test_the_dds_participant_is_destroyed_inside_the_teardown_bound(graph, spun_
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
     seen = ast.literal_eval(done.stdout.strip().splitlines()[-1])
-    # the event thread is the participant's; the shared-memory watchdog is the process's
+    # the event thread is the participant's; the shared-memory watchdog and the log thread
+    # (started by Fast DDS's first log entry, e.g. a shared-memory port found unhealthy
+    # under load) are the process's
     assert "dds.ev.0" in seen["entering"]
-    assert seen["leaving"] == ["dds.shm.wdog"]
+    assert set(seen["leaving"]) <= PROCESS_THREADS, seen["leaving"]
+    assert "dds.shm.wdog" in seen["leaving"]
