@@ -1,5 +1,6 @@
 """Estimator signs, theta-hat, the controller, metrics and the reference episode runner."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -130,6 +131,27 @@ def test_metrics_accumulator_stops_at_first_loss():
     np.testing.assert_allclose(m.mae_nm[1], [0, 0, 400])
     assert m.mean_counts_per_scan[1] == 20
     assert m.count_rate_kcps[1] == pytest.approx(40.0)
+
+
+def test_add_one_is_add_of_one_row_bit_for_bit():
+    # errors of a tracked particle, then a loss, then scans that must not count
+    rng = np.random.default_rng(7)
+    errors = rng.normal(0.0, 100.0, size=(400, 3))
+    errors[300] = [0.0, 0.0, 500.0 + 1e-9]
+    for lost_by in (None, np.nan):
+        if lost_by is not None:
+            errors[250, 2] = lost_by
+        totals = rng.poisson(40, size=errors.shape[0])
+        rows, one = MetricsAccumulator(1, 500.0), MetricsAccumulator(1, 500.0)
+        for e, total in zip(errors, totals, strict=True):
+            alive = rows.add(e[None, :], np.array([total]))
+            assert one.add_one(*map(float, e), int(total)) == bool(alive[0])
+        a, b = rows.result(0.5e-3, 15, 1.0), one.result(0.5e-3, 15, 1.0)
+        for f in dataclasses.fields(a):
+            np.testing.assert_array_equal(getattr(b, f.name), getattr(a, f.name), strict=True)
+        assert b.tracked_scans[0] == (250 if lost_by is not None else 300)
+    with pytest.raises(ValueError, match="one row"):
+        MetricsAccumulator(2, 500.0).add_one(0.0, 0.0, 0.0, 1)
 
 
 def test_same_seed_same_episode_independent_of_batch():

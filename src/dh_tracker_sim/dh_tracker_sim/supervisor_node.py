@@ -88,7 +88,7 @@ class _Episode:
     n_points: int = 0
     published: bool = False
     missed: int = 0
-    pending: dict[int, tuple[np.ndarray, int, int]] = field(default_factory=dict)
+    pending: dict[int, tuple[tuple[float, float, float], int, int]] = field(default_factory=dict)
     #: truth_from_seed: the particle's trajectory (nm) once the start and scan 0 are known
     trajectory: np.ndarray | None = None
     #: truth_from_seed: scans that came before the trajectory was known
@@ -277,7 +277,7 @@ class Supervisor(Node):
             return
         px, py, pz = episode.trajectory[scan]
         cx, cy, cz = centre
-        episode.pending[scan] = ((cx - px, cy - py, cz - pz), total, n)   # type: ignore[assignment]
+        episode.pending[scan] = ((cx - px, cy - py, cz - pz), total, n)
 
     def _account_batches(self) -> None:
         """truth_from_seed: account every episode's consecutive pending scans at once."""
@@ -330,7 +330,7 @@ class Supervisor(Node):
         episode_index, scan_index, (cx, cy, cz), total, n = self._scans.pop(key)
         episode = self._episode(episode_index)
         if scan_index >= episode.next_scan and not episode.published:
-            episode.pending[scan_index] = (np.array([cx - px, cy - py, cz - pz]), total, n)
+            episode.pending[scan_index] = ((cx - px, cy - py, cz - pz), total, n)
         self._advance(episode_index)
 
     def _advance(self, index: int) -> None:
@@ -352,10 +352,10 @@ class Supervisor(Node):
             error, total, episode.n_points = episode.pending.pop(episode.next_scan)
             episode.next_scan += 1
             was_alive = bool(episode.acc.alive[0])
-            alive = episode.acc.add(np.asarray(error, dtype=float)[None, :], np.array([total]))
-            if was_alive and not alive[0]:
+            alive = episode.acc.add_one(*error, total)
+            if was_alive and not alive:
                 episode.lost_at = episode.next_scan - 1
-            if not alive[0] and self._values["end_episode_on_loss"]:
+            if not alive and self._values["end_episode_on_loss"]:
                 self._publish(episode, None)
                 if self._end_client.service_is_ready():
                     self._end_client.call_async(EndEpisode.Request(episode_index=index))

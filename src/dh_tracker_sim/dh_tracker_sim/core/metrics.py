@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -86,6 +87,36 @@ class MetricsAccumulator:
         self._sum_abs += np.where(w[:, None], np.abs(error), 0.0)
         self._sum_counts += np.where(w, np.asarray(total_counts, dtype=float), 0.0)
         return self.alive
+
+    def add_one(self, ex_nm: float, ey_nm: float, ez_nm: float, total_counts: float) -> bool:
+        """Account one scan of a single-row accumulator: what :meth:`add` does with one row,
+        the same IEEE operations in the same order on Python floats (the same hypot: numpy's
+        on scalars), bit for bit, without building arrays (~1 us against ~15 us: the
+        lockstep supervisor accounts every scan this way); returns whether the row is still
+        tracked.
+
+        Args:
+            ex_nm, ey_nm, ez_nm: x_s - x_p for this scan, nm.
+            total_counts: total counts of this scan.
+        """
+        if self.alive.shape != (1,):
+            raise ValueError("add_one needs an accumulator of one row")
+        if not self.alive[0]:
+            return False
+        xy = float(np.hypot(ex_nm, ey_nm))
+        xyz = math.sqrt(xy * xy + ez_nm * ez_nm)
+        if not xyz <= self.gamma_nm:
+            self.alive[0] = False
+            return False
+        self.tracked[0] += 1
+        self._sum_xy[0] += xy
+        self._sum_xyz[0] += xyz
+        sums = self._sum_abs[0]
+        sums[0] += abs(ex_nm)
+        sums[1] += abs(ey_nm)
+        sums[2] += abs(ez_nm)
+        self._sum_counts[0] += float(total_counts)
+        return True
 
     def add_scans(self, error_nm: ArrayLike, total_counts: ArrayLike) -> bool:
         """Account S consecutive scans of a single-row accumulator at once (what S calls
