@@ -2,6 +2,8 @@
 
 import concurrent.futures as cf
 import dataclasses
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -85,6 +87,29 @@ def test_process_pool_equals_serial(serial, serial_one):
         evaluator = ParallelEvaluator(pool)
         assert evaluator.workers == 2
         run_both(evaluator, serial, serial_one)
+
+
+#: a worker's first block, in a fresh process: the numpy backend imports no numba, and a
+#: numba imported later runs one thread
+WORKER_THREADS_PROBE = """
+import os, sys
+import numpy as np
+from dh_tracker_tuning.core import EpisodeConfig, parallel
+episodes = parallel.EpisodeSet.make(EpisodeConfig(duration_s=0.01), [1], None, "swapped",
+                                    "numpy")
+parallel._run_block(episodes.key, episodes, np.array([[22.565, 1200.0, 15, 971.9, 62.19]]),
+                    0, 1, caller_pid=-1)
+assert "numba" not in sys.modules, "the numpy backend imported numba"
+import numba
+print(os.environ["NUMBA_NUM_THREADS"], numba.get_num_threads())
+"""
+
+
+def test_a_numpy_backend_worker_imports_no_numba_and_limits_its_threads():
+    done = subprocess.run([sys.executable, "-c", WORKER_THREADS_PROBE], capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["1", "1"]
 
 
 @pytest.mark.slow

@@ -58,6 +58,7 @@ The only possible difference from ``run_episodes`` is the Poisson sampler's iter
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 from dataclasses import dataclass
 from typing import Literal
 
@@ -359,20 +360,19 @@ def poisson_inverse_compact(rate: ArrayLike, u: ArrayLike) -> NDArray[np.int64]:
     return k.reshape(shape)
 
 
-try:   # optional: a compiled loop for the sampler, same arithmetic, see poisson_inverse_fast
-    import numba as _numba
-except ImportError:   # pragma: no cover - depends on the environment
-    _numba = None
-
-#: Whether the numba sampler is available (``backend="numba"``).
-HAVE_NUMBA = _numba is not None
+#: Whether numba is installed (``backend="numba"`` and ``"fused"``). Found, not imported:
+#: importing numba takes ~0.4 s of CPU, which a process that runs the numpy backend (a
+#: tuning's pool worker, say) need not pay; the backends that need it import it.
+HAVE_NUMBA = importlib.util.find_spec("numba") is not None
 _NUMBA_KERNEL = None
 
 
 def _numba_kernel():   # pragma: no cover - compiled lazily, only with numba installed
     global _NUMBA_KERNEL
     if _NUMBA_KERNEL is None:
-        @_numba.njit(cache=False, nogil=True)
+        import numba
+
+        @numba.njit(cache=False, nogil=True)
         def kernel(lam, p0, u, limit, out):
             for i in range(lam.size):
                 rate = lam[i]

@@ -23,9 +23,10 @@ long-lived processes) and a thread pool.
 
 Threads: a worker process runs one block at a time, single-threaded; the first block a
 process runs in a process other than the caller's sets numba's parallel regions to 1 thread
-(``numba.set_num_threads``) and ``OMP_NUM_THREADS`` / ``OPENBLAS_NUM_THREADS`` /
-``MKL_NUM_THREADS`` to 1 for anything it starts (numpy's elementwise arithmetic, all the
-evaluator does, is single-threaded anyway; BLAS pools already started stay idle).
+(``NUMBA_NUM_THREADS`` before numba is imported, ``numba.set_num_threads`` after) and
+``OMP_NUM_THREADS`` / ``OPENBLAS_NUM_THREADS`` / ``MKL_NUM_THREADS`` to 1 for anything it
+starts (numpy's elementwise arithmetic, all the evaluator does, is single-threaded anyway;
+BLAS pools already started stay idle).
 
 Executors: :func:`make_executor` builds ``"process"`` (a spawn-context
 ``ProcessPoolExecutor``, os.cpu_count() workers by default), ``"dask"``
@@ -42,6 +43,7 @@ import hashlib
 import itertools
 import math
 import os
+import sys
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
@@ -130,14 +132,19 @@ _THREADS_LIMITED: list[bool] = []
 
 def _limit_threads() -> None:
     """One thread per worker process: numba's parallel regions (if a backend uses them)
-    and the BLAS/OpenMP pools of processes it starts. NUMBA_NUM_THREADS itself is left
-    alone: numba refuses a change once its threads exist."""
+    and the BLAS/OpenMP pools of processes it starts. numba is not imported for it (a
+    numpy-backend worker never needs it): where it is not imported yet, NUMBA_NUM_THREADS
+    = 1 is what it will read; where it is, ``numba.set_num_threads(1)`` (numba refuses a
+    change of NUMBA_NUM_THREADS once its threads exist)."""
     for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[name] = "1"
+    numba = sys.modules.get("numba")
+    if numba is None:
+        os.environ["NUMBA_NUM_THREADS"] = "1"
+        return
     try:
-        import numba
         numba.set_num_threads(1)
-    except Exception:      # numba missing, or without a threading layer
+    except Exception:      # numba without a threading layer
         pass
 
 
