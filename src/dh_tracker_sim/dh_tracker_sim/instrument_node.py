@@ -269,7 +269,7 @@ class Instrument(Node):
         self._k = 0
         self._pending_ns = -1          # lockstep: stamp of the scan awaiting its stage state
         self._timed_k = -1             # lockstep: the last scan added to loop/timing
-        self._sent_at = self._steady.now()
+        self._sent_at_ns = time.monotonic_ns()  # steady time the last scan went out, ns
         self._running = False
         self.scans_published = 0
         self.fresh_scans = 0
@@ -493,7 +493,7 @@ class Instrument(Node):
                 self.deadline_misses += 1
             self._time_scan(self._k, self._held_command, held, math.nan)
         self._pending_ns = stamp_ns
-        self._sent_at = self._steady.now()
+        self._sent_at_ns = time.monotonic_ns()
 
     def _advance(self) -> None:
         self._k += 1
@@ -594,7 +594,7 @@ class Instrument(Node):
             self._start_episode()
             self._publish_scan()
             return
-        waited = (self._steady.now() - self._sent_at).nanoseconds * 1e-9
+        waited = (time.monotonic_ns() - self._sent_at_ns) * 1e-9
         if self._running and self._pending_ns >= 0 and waited > self._values["resend_timeout_s"]:
             self.get_logger().warn(f"no stage state for scan {self._k} after {waited:.2f} s; "
                                    "re-sending it", throttle_duration_sec=5.0)
@@ -632,7 +632,7 @@ class Instrument(Node):
             if self._k == 0 and self._pending_ns < 0:
                 self.fresh_scans = self.scans_dropped = 0
                 self._publish_scan()          # the lock-on scan, at the start position
-            elif (self._steady.now() - self._sent_at).nanoseconds * 1e-9 \
+            elif (time.monotonic_ns() - self._sent_at_ns) * 1e-9 \
                     > self._values["lock_timeout_s"]:
                 self._publish_scan()          # its state did not come back: send it again
 
@@ -742,7 +742,7 @@ class Instrument(Node):
         not taken when this process exits is lost (a busy recorder lost the last /clock
         samples: /clock is a plain type, which Fast DDS delivers by data sharing from the
         writer's own memory)."""
-        waited_ns = (self._steady.now() - self._sent_at).nanoseconds
+        waited_ns = time.monotonic_ns() - self._sent_at_ns
         if waited_ns < 300_000_000:
             return False
         if waited_ns > ACK_TIMEOUT_S * 1e9:
