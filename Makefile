@@ -69,8 +69,13 @@ $(SRC_LIST): FORCE
 
 build: $(BUILD_STAMP) $(VENV_STAMP)
 
+# MAKEFLAGS is cleared for colcon: the jobserver of this make does not reach the make of
+# a CMake package through colcon (its subprocesses inherit no file descriptors), and GNU
+# make 4.3 then builds at -j1 ("jobserver unavailable"); without MAKEFLAGS, colcon passes
+# -j<cores> -l<cores> (the load limit keeps it from crowding the pip install beside it).
+# dh_tracker_msgs alone on 2 cores: 63 s at -j1, 41 s at -j2 -l2.
 $(BUILD_STAMP): $(ROS_STAMP) $(SRC_FILES) $(SRC_LIST) env.sh
-	. ./env.sh && colcon build --base-paths src \
+	. ./env.sh && MAKEFLAGS= colcon build --base-paths src \
 	  $(COLCON_ARGS) \
 	  --cmake-args -DBUILD_TESTING=OFF -DPython3_EXECUTABLE="$$VIRTUAL_ENV/bin/python"
 	$(VENV)/bin/python -m compileall -q -j 0 install > /dev/null
