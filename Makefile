@@ -24,9 +24,10 @@ SRC_LIST := build/.dh_src_files
 COLCON_ARGS ?=
 # colcon's output (generated message code in install/) is not ours to lint.
 RUFF_EXCLUDE := --extend-exclude build,install,log
-# colcon build needs only the ROS 2 core (requirements-ros.txt): it runs while pip installs
-# the rest of requirements.txt, each of them on one core (from nothing on 2 cores: 34 s
-# for the ROS part, then the build's 51 s beside the rest's 33 s)
+# colcon build needs only the ROS 2 core (requirements-ros.txt): it runs while the rest of
+# requirements.txt installs and the venv is byte-compiled (from nothing on 2 cores: 16 s
+# for the venv, uv and the ROS part, then the build's 80 s beside the rest's 4 s, the
+# byte-compilation's 30 s and numba's kernels' 17 s)
 MAKEFLAGS += --jobs=2
 
 # Every file colcon builds from (not caches a test run or an editor leaves).
@@ -39,11 +40,25 @@ SRC_FILES := $(shell find src -type f \
 
 venv: $(VENV_STAMP)
 
-PIP_INSTALL := $(VENV)/bin/python -m pip install --disable-pip-version-check --no-compile -q
+# What installs the venv's packages: uv (pinned here; the venv's pip installs it first), or
+# pip with `make venv INSTALLER=pip`, e.g. where only pip's configuration names the
+# package index (uv reads UV_INDEX_URL and uv.toml, not pip.conf). From nothing on 2
+# cores, requirements.txt took 8 s with uv and ~90 s with pip (its unpacking on one core).
+INSTALLER ?= uv
+UV_REQUIREMENT := uv==0.13.15
+PIP := $(VENV)/bin/python -m pip install --disable-pip-version-check -q
+ifeq ($(INSTALLER),uv)
+VENV_INSTALL := $(VENV)/bin/uv pip install -q --python $(VENV)/bin/python
+else ifeq ($(INSTALLER),pip)
+VENV_INSTALL := $(PIP) --no-compile
+else
+$(error INSTALLER = '$(INSTALLER)' is not allowed; expected uv or pip)
+endif
 
 $(ROS_STAMP): $(REQUIREMENTS_ROS)
 	$(PYTHON) -m venv $(VENV)
-	$(PIP_INSTALL) -r $(REQUIREMENTS_ROS)
+	$(if $(filter uv,$(INSTALLER)),$(PIP) $(UV_REQUIREMENT))
+	$(VENV_INSTALL) -r $(REQUIREMENTS_ROS)
 	@# colcon warns about an AMENT_PREFIX_PATH entry without local_setup.*;
 	@# these markers make it take the venv as an (empty) underlay instead.
 	@for s in sh bash zsh; do \
@@ -52,7 +67,7 @@ $(ROS_STAMP): $(REQUIREMENTS_ROS)
 	@touch $@
 
 $(VENV_STAMP): $(ROS_STAMP) $(REQUIREMENTS)
-	$(PIP_INSTALL) -r $(REQUIREMENTS)
+	$(VENV_INSTALL) -r $(REQUIREMENTS)
 	@# Byte-compiled once here, on every core (pip's own compile step runs on one): where
 	@# PYTHONDONTWRITEBYTECODE is set nothing is cached later, and every node process would
 	@# compile its imports again (0.67 s against 0.28 s for a node's imports on 2 cores)
