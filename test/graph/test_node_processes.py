@@ -305,7 +305,10 @@ def test_a_context_shut_down_during_spin_once_ends_the_loop_without_a_traceback(
 
 def test_a_long_lockstep_episode_logs_its_progress(graph, tmp_path):
     often = tmp_path / "often.yaml"
-    often.write_text("instrument:\n  ros__parameters:\n    progress_period_s: 0.5\n")
+    # A progress line comes at a multiple of 200 scans once progress_period_s of wall time
+    # has passed: with 0.05 s, one comes unless the 6000 scans take less. They took 0.5 s
+    # on a machine at floor 24 M photon samples/s, where a period of 0.5 s gave no line.
+    often.write_text("instrument:\n  ros__parameters:\n    progress_period_s: 0.05\n")
     out = _run([str(_exe("dh_tracker_bringup", "graph")), "--layout", "single",
                 "--duration-s", "3", "--params-file", str(often), "--timeout-s", "120"],
                graph.env, tmp_path, timeout=150)
