@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import signal
 import subprocess
 import threading
 import time
@@ -61,8 +62,10 @@ class Graph:
     def __init__(self, tmp_path: Path) -> None:
         self.domain = next(_domains)
         self.tmp = tmp_path
+        # A node that crashes in C (a segfault, an abort) leaves its Python stack in its log.
         self.env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain),
-                        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+                        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
+                        PYTHONFAULTHANDLER="1")
         self.procs: dict[str, subprocess.Popen] = {}
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=self.domain)
@@ -100,9 +103,11 @@ class Graph:
         with self.lock:
             return list(self.messages[topic])
 
-    def start(self, name: str, **params) -> subprocess.Popen:
+    def start(self, name: str, env: dict | None = None, **params) -> subprocess.Popen:
+        """Start node ``name`` in a process of its own with ``params``, and ``env`` added
+        to the graph's environment."""
         return self._launch(name, [str(EXECUTABLES[name]), "--ros-args", "-r",
-                                   f"__node:={name}"], {name: params})
+                                   f"__node:={name}"], {name: params}, env)
 
     def start_container(self, nodes, **params_by_node) -> subprocess.Popen:
         """Start several nodes in one ``container`` process (a layout's shared process),
@@ -112,7 +117,8 @@ class Graph:
         return self._launch("+".join(nodes), [str(CONTAINER), *nodes, "--ros-args"],
                             params_by_node)
 
-    def _launch(self, name: str, head: list[str], params_by_node: dict) -> subprocess.Popen:
+    def _launch(self, name: str, head: list[str], params_by_node: dict,
+                env: dict | None = None) -> subprocess.Popen:
         """Run ``head`` with the graph's params file and an overrides file of
         ``params_by_node``, logging to <name>.log; the process is ``procs[name]``."""
         overrides = self.tmp / f"{name}_{len(self.procs)}.yaml"
@@ -120,7 +126,8 @@ class Graph:
                                              for node, params in params_by_node.items()}))
         log = open(self.tmp / f"{name}.log", "a")
         cmd = head + ["--params-file", str(GRAPH_YAML), "--params-file", str(overrides)]
-        proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(cmd, env=dict(self.env, **(env or {})), stdout=log,
+                                stderr=subprocess.STDOUT)
         self.procs[name] = proc
         return proc
 
@@ -133,8 +140,16 @@ class Graph:
             if predicate():
                 return
             time.sleep(0.05)
-        logs = "\n".join(f"--- {n}\n{self.log(n)[-2000:]}" for n in self.procs)
+        logs = "\n".join(f"--- {n} ({self.state(n)})\n{self.log(n)[-2000:]}"
+                         for n in self.procs)
         raise AssertionError(f"timed out after {timeout_s} s waiting for {what}\n{logs}")
+
+    def state(self, name: str) -> str:
+        """``running``, or how the process ended (its status, or the signal that ended it)."""
+        code = self.procs[name].poll()
+        if code is None:
+            return "running"
+        return f"ended by {signal.Signals(-code).name}" if code < 0 else f"exited {code}"
 
     @staticmethod
     def child_pid(parent_pid: int, needle: str, timeout_s: float = 60.0) -> int:

@@ -6,22 +6,45 @@ comes down inside the bound on its teardown."""
 from __future__ import annotations
 
 import ast
+import re
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
-from dh_tracker_common import topics
+from dh_tracker_common import dds, topics
 from dh_tracker_msgs.msg import EpisodeResult
 from dh_tracker_sim.instrument_node import ACK_TIMEOUT_S
 
 
-def test_the_instrument_exits_only_after_the_supervisor_reported(graph):
+def udp_only_profile(folder: Path) -> Path:
+    """The project's loopback profile without its shared-memory transport (UDPv4 on
+    127.0.0.1 only)."""
+    text = dds.PROFILE.read_text()
+    users = re.search(r"<userTransports>.*?</userTransports>", text, re.S)
+    assert users and "<transport_id>dh_tracker_shm</transport_id>" in users.group(0)
+    path = folder / "fastdds_udp_loopback.xml"
+    path.write_text(text[:users.start()] + users.group(0).replace(
+        "<transport_id>dh_tracker_shm</transport_id>", "") + text[users.end():])
+    return path
+
+
+def test_the_instrument_exits_only_after_the_supervisor_reported(graph, tmp_path):
     graph.listen(EpisodeResult, topics.EPISODE_RESULT, topics.EVENTS_QOS)
-    for name in ("stage", "tracker", "supervisor"):
+    for name in ("stage", "tracker"):
         graph.start(name)
+    # The supervisor is stopped below with its DDS threads, for longer than Fast DDS's
+    # shared-memory healthy check (1 s): its listener is then taken for dead, its port
+    # re-created, and a process stopped that long at times never receives again
+    # (fastdds_loopback.xml; docs/performance.md, "A reader that gets no CPU"). That is
+    # Fast DDS's, not what this test checks: the supervisor takes its messages over UDP,
+    # which the writers repair once it runs again.
+    profile = str(udp_only_profile(tmp_path))
+    graph.start("supervisor", env=dict.fromkeys(dds.PROFILE_VARS, profile) | {
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "SYSTEM_DEFAULT"})
     instrument = graph.start("instrument", seed=3, episode_duration_s=0.5)
     supervisor = graph.procs["supervisor"]
     graph.wait_for(lambda: "episode 0 started" in graph.log("instrument"), 60,
