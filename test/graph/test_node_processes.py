@@ -6,6 +6,7 @@ traceback, also mid-episode and mid-tuning."""
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import time
@@ -303,17 +304,23 @@ def test_a_context_shut_down_during_spin_once_ends_the_loop_without_a_traceback(
         rclpy.try_shutdown()
 
 
-def test_a_long_lockstep_episode_logs_its_progress(graph, tmp_path):
+def test_a_long_lockstep_episode_logs_its_progress_and_leaves_no_temporary_file(graph,
+                                                                              tmp_path):
     often = tmp_path / "often.yaml"
     # A progress line comes at a multiple of 200 scans once progress_period_s of wall time
     # has passed: with 0.05 s, one comes unless the 6000 scans take less. They took 0.5 s
     # on a machine at floor 24 M photon samples/s, where a period of 0.5 s gave no line.
     often.write_text("instrument:\n  ros__parameters:\n    progress_period_s: 0.05\n")
+    # The command's temporary folder: its overrides are removed at its end; a params file
+    # named by its content (graph_description.params_file) stays, written once for all runs
+    temp = tmp_path / "temp"
+    temp.mkdir()
     out = _run([str(_exe("dh_tracker_bringup", "graph")), "--layout", "single",
                 "--duration-s", "3", "--params-file", str(often), "--timeout-s", "120"],
-               graph.env, tmp_path, timeout=150)
+               dict(graph.env, TMPDIR=str(temp)), tmp_path, timeout=150)
     assert out.returncode == 0, out.stderr[-3000:]
-    import re
+    assert [p.name for p in temp.iterdir()
+            if not re.fullmatch(r"dh_tracker_params_[0-9a-f]{12}\.yaml", p.name)] == []
     lines = re.findall(r"episode 0: (\d+) of 6000 scans \((\d+)%\), ([\d.]+)x real time",
                        out.stdout + out.stderr)
     assert lines, (out.stdout + out.stderr)[-3000:]

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -284,6 +285,7 @@ def main(argv: list[str] | None = None) -> int:
         overrides["recorder"] = recorder_overrides(
             os.path.abspath(args.record), args.clock_mode,
             sim_hardware=not args.no_sim_hardware, record_all=args.record_all)
+    tmp = None                      # the overrides' folder, removed once the nodes ended
     if overrides:
         tmp = tempfile.mkdtemp(prefix="dh_graph_")
         extra = write_overrides(os.path.join(tmp, "overrides.yaml"), overrides)
@@ -354,6 +356,8 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         graph.stop()
         destroy_nodes([node], "graph")
+        if tmp:
+            shutil.rmtree(tmp, ignore_errors=True)
     for r in results:
         d_um2 = r.diffusion_coefficient * 1e12
         print(format_summary(_summary(r), f"graph episode {r.episode_index} (seed {r.seed}, "
@@ -361,8 +365,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.plot:
         code = _plot(args.record, args.plot) or code
         if plot_tmp:
-            import shutil
-
             shutil.rmtree(plot_tmp, ignore_errors=True)
     return code
 

@@ -32,9 +32,6 @@ off the loop); foxglove_port:=PORT also serves it to Foxglove on ws://127.0.0.1:
 implies viewer:=true). docs/visualisation.md.
 """
 
-import os
-import tempfile
-
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
 from launch.event_handlers import OnProcessExit
@@ -48,6 +45,7 @@ from dh_tracker_bringup.graph_description import (
     ProcessSpec,
     check_graph_params,
     instrument_waits,
+    params_file,
     params_files,
     process_env,
     processes,
@@ -116,12 +114,7 @@ def _live_view(context, sim, files):
         if not port.isdigit() or not 0 <= int(port) <= 65535:
             raise RuntimeError(f"foxglove_port = {port!r}; expected a port 0-65535")
         overrides["foxglove"] = {"port": int(port)}
-    import yaml
-
-    path = os.path.join(tempfile.mkdtemp(prefix="dh_launch_"), "live_view.yaml")
-    with open(path, "w") as f:
-        yaml.safe_dump({node: {"ros__parameters": params}
-                        for node, params in overrides.items()}, f)
+    path = params_file(overrides)       # one file per content: launches do not pile up
     procs = viewer_processes(sim) + ([ProcessSpec((FOXGLOVE,))] if port else [])
     return files + [path], procs
 
