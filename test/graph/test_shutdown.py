@@ -40,8 +40,8 @@ def test_the_instrument_exits_only_after_the_supervisor_reported(graph, tmp_path
     # shared-memory healthy check (1 s): its listener is then taken for dead, its port
     # re-created, and a process stopped that long at times never receives again
     # (fastdds_loopback.xml; docs/performance.md, "A reader that gets no CPU"). That is
-    # Fast DDS's, not what this test checks: the supervisor takes its messages over UDP,
-    # which the writers repair once it runs again.
+    # Fast DDS's behaviour, not what this test checks: the supervisor takes its messages
+    # over UDP, which the writers repair once it runs again.
     profile = str(udp_only_profile(tmp_path))
     graph.start("supervisor", env=dict.fromkeys(dds.PROFILE_VARS, profile) | {
         "ROS_AUTOMATIC_DISCOVERY_RANGE": "SYSTEM_DEFAULT"})
@@ -49,6 +49,8 @@ def test_the_instrument_exits_only_after_the_supervisor_reported(graph, tmp_path
     supervisor = graph.procs["supervisor"]
     graph.wait_for(lambda: "episode 0 started" in graph.log("instrument"), 60,
                    "the episode's start")
+    # (the profile is in effect: the supervisor has no shared-memory port mapped)
+    assert "fastrtps_port" not in Path(f"/proc/{supervisor.pid}/maps").read_text()
     # The supervisor falls behind: it takes no scan (and acknowledges none) until resumed.
     supervisor.send_signal(signal.SIGSTOP)
     try:

@@ -91,9 +91,9 @@ class MetricsAccumulator:
     def add_one(self, ex_nm: float, ey_nm: float, ez_nm: float, total_counts: float) -> bool:
         """Account one scan of a single-row accumulator: what :meth:`add` does with one row,
         the same IEEE operations in the same order on Python floats (the same hypot: numpy's
-        on scalars), bit for bit, without building arrays (~1 us against ~15 us: the
-        lockstep supervisor accounts every scan this way); returns whether the row is still
-        tracked.
+        on scalars), bit for bit, without building arrays (4 us against 23 us for add of
+        one row made from a tuple, at per-thread floor 16 M photon samples/s: the lockstep
+        supervisor accounts every scan this way); returns whether the row is still tracked.
 
         Args:
             ex_nm, ey_nm, ez_nm: x_s - x_p for this scan, nm.

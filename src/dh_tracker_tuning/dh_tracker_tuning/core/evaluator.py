@@ -361,8 +361,9 @@ def poisson_inverse_compact(rate: ArrayLike, u: ArrayLike) -> NDArray[np.int64]:
 
 
 #: Whether numba is installed (``backend="numba"`` and ``"fused"``). Found, not imported:
-#: importing numba takes ~0.4 s of CPU, which a process that runs the numpy backend (a
-#: tuning's pool worker, say) need not pay; the backends that need it import it.
+#: importing numba takes ~0.45 s of CPU (floor 16 M photon samples/s), which a process
+#: running the numpy backend (a tuning's pool worker, say) need not pay; the backends that
+#: need it import it.
 HAVE_NUMBA = importlib.util.find_spec("numba") is not None
 _NUMBA_KERNEL = None
 
