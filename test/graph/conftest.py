@@ -149,7 +149,12 @@ class Graph:
         code = self.procs[name].poll()
         if code is None:
             return "running"
-        return f"ended by {signal.Signals(-code).name}" if code < 0 else f"exited {code}"
+        if code >= 0:
+            return f"exited {code}"
+        try:
+            return f"ended by {signal.Signals(-code).name}"
+        except ValueError:                  # a real-time signal has no name
+            return f"ended by signal {-code}"
 
     @staticmethod
     def child_pid(parent_pid: int, needle: str, timeout_s: float = 60.0) -> int:
