@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import itertools
 import os
-import signal
 import subprocess
 import threading
 import time
@@ -145,16 +144,12 @@ class Graph:
         raise AssertionError(f"timed out after {timeout_s} s waiting for {what}\n{logs}")
 
     def state(self, name: str) -> str:
-        """``running``, or how the process ended (its status, or the signal that ended it)."""
+        """``running``, or how the process ended (its status, or the signal that ended it,
+        as the graph command names it)."""
+        from dh_tracker_bringup.graph import exit_description
+
         code = self.procs[name].poll()
-        if code is None:
-            return "running"
-        if code >= 0:
-            return f"exited {code}"
-        try:
-            return f"ended by {signal.Signals(-code).name}"
-        except ValueError:                  # a real-time signal has no name
-            return f"ended by signal {-code}"
+        return "running" if code is None else f"ended with {exit_description(code)}"
 
     @staticmethod
     def child_pid(parent_pid: int, needle: str, timeout_s: float = 60.0) -> int:
